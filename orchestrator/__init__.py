@@ -1,0 +1,1 @@
+"""railcosim orchestrator: scenarios, coupling, MCAP recording and the command line."""

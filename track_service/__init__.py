@@ -1,0 +1,1 @@
+"""Track irregularities and wheel–rail contact for railcosim, served over Eclipse Zenoh."""
