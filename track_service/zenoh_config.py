@@ -1,0 +1,131 @@
+"""Zenoh configuration for railcosim components, and one session shared per process.
+
+Defaults (DESIGN.md): peer mode, multicast scouting off, loopback only. Zenoh's own default for a
+peer is to listen on a random port of *every* interface; we never do that unless asked to.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+
+import zenoh
+
+DEFAULT_PORT = 7447
+# Where a stand-alone track service listens and where clients look for it by default.
+DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+
+_BUILTIN = zenoh.Config()  # Zenoh's defaults, to tell which keys a config file left alone
+
+
+class ZenohConfigError(ValueError):
+    """A --listen/--connect/--config value Zenoh does not accept."""
+
+
+def _unset(config: zenoh.Config, key: str) -> bool:
+    return json.loads(config.get_json(key)) == json.loads(_BUILTIN.get_json(key))
+
+
+def _insert(config: zenoh.Config, key: str, value: object, option: str) -> None:
+    try:
+        config.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as exc:
+        raise ZenohConfigError(f"{option} {value!r}: {exc}") from None
+
+
+def build_config(
+    listen: Sequence[str] | None = None,
+    connect: Sequence[str] | None = None,
+    config_file: str | Path | None = None,
+    *,
+    default_listen: Sequence[str] = (),
+) -> zenoh.Config:
+    """Build a `zenoh.Config`.
+
+    `config_file` (any Zenoh JSON5 config) is taken as-is; railcosim's defaults fill only the keys
+    it leaves at Zenoh's built-in values: mode peer, multicast scouting off, listen on
+    `default_listen` (nothing by default: a session in the orchestrator's process needs no
+    listener). `listen`/`connect`, when given, replace the endpoint lists of the file.
+    """
+    if config_file is not None:
+        try:
+            config = zenoh.Config.from_file(str(config_file))
+        except zenoh.ZError as exc:
+            raise ZenohConfigError(f"--config {config_file}: {exc}") from None
+    else:
+        config = zenoh.Config()
+    if _unset(config, "mode"):
+        _insert(config, "mode", "peer", "mode")
+    if _unset(config, "scouting/multicast/enabled"):
+        _insert(config, "scouting/multicast/enabled", False, "scouting")
+    if listen is not None:
+        _insert(config, "listen/endpoints", list(listen), "--listen")
+    elif _unset(config, "listen/endpoints"):
+        _insert(config, "listen/endpoints", list(default_listen), "--listen")
+    if connect is not None:
+        _insert(config, "connect/endpoints", list(connect), "--connect")
+    return config
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """--listen, --connect (repeatable) and --config FILE, as in the zenoh-python examples."""
+    group = parser.add_argument_group("Zenoh")
+    group.add_argument(
+        "--listen", action="append", metavar="ENDPOINT",
+        help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )  # fmt: skip
+    group.add_argument(
+        "--connect", action="append", metavar="ENDPOINT",
+        help="endpoint of a peer or router to connect to (repeatable)",
+    )  # fmt: skip
+    group.add_argument(
+        "--config", type=Path, metavar="FILE",
+        help="Zenoh JSON5 configuration file, passed through to Zenoh",
+    )  # fmt: skip
+
+
+def config_from_args(
+    args: argparse.Namespace, *, default_listen: Sequence[str] = ()
+) -> zenoh.Config:
+    return build_config(args.listen, args.connect, args.config, default_listen=default_listen)
+
+
+def open_session(config: zenoh.Config | None = None) -> zenoh.Session:
+    """Open a session; without a config, an in-process one (peer, no listener, no scouting)."""
+    zenoh.init_log_from_env_or("error")  # Rust warnings on stderr otherwise (rmw_zenoh #563)
+    return zenoh.open(config if config is not None else build_config())
+
+
+class _Shared:
+    lock = threading.Lock()
+    session: zenoh.Session | None = None
+    config_text = ""
+
+
+def shared_session(config: zenoh.Config | None = None) -> zenoh.Session:
+    """The process-wide session, opened on first use (with `config`) and reused afterwards.
+
+    Two sessions in one process cannot talk without a listener/connect pair (CONVENTIONS §3.2),
+    so every in-process component (orchestrator, track service) should use this one. A config
+    passed once the session is open must be the one it was opened with.
+    """
+    with _Shared.lock:
+        session = _Shared.session
+        if session is not None and not session.is_closed():
+            if config is not None and str(config) != _Shared.config_text:
+                raise RuntimeError("the shared Zenoh session is already open with another config")
+            return session
+        config = config if config is not None else build_config()
+        _Shared.config_text = str(config)
+        _Shared.session = open_session(config)
+        return _Shared.session
+
+
+def close_shared_session() -> None:
+    with _Shared.lock:
+        if _Shared.session is not None:
+            _Shared.session.close()
+            _Shared.session = None
