@@ -1,0 +1,134 @@
+"""The `railcosim` command line. Each subcommand imports what it needs only when it runs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+EPILOG = """\
+examples:
+  railcosim modal                          Table 3 and Table 4 of the paper from the FMU
+  railcosim modal --on-track --json        with the Hertz contact stiffness, as JSON
+  railcosim modal --param carbody.m=55000  after changing an FMU parameter
+  railcosim build-fmu --fmi 2 --out vehicle.fmu
+  railcosim track-service --listen tcp/127.0.0.1:7447
+"""
+
+
+class CommandError(Exception):
+    """A user-facing error: printed without a traceback, exit status 2."""
+
+
+def _parse_param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got '{text}'")
+    try:
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"value of '{name}' is not a number: '{value}'") from None
+    return name.strip(), number
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: '{text}'") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a positive length in metres, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="railcosim",
+        description="Co-simulation of railway vehicle dynamics: a 25-DOF vehicle FMU, a Zenoh "
+                    "track/contact service and a Newmark-coupled orchestrator.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("build-fmu", help="build the vehicle FMU from its C sources",
+                       description="Build the vehicle FMU (a source FMU with a binary for this "
+                                   "platform, compiled with all warnings as errors). Builds are "
+                                   "cached by source hash under ~/.cache/railcosim "
+                                   "(RAILCOSIM_CACHE overrides).")
+    p.add_argument("--fmi", type=int, choices=(3, 2), default=3, help="FMI version (default 3)")
+    p.add_argument("--out", type=Path, help="also copy the FMU to this path")
+    p.add_argument("--force", action="store_true", help="rebuild even if a cached build exists")
+    p.set_defaults(func=_cmd_build_fmu)
+
+    p = sub.add_parser("modal", help="modal analysis: the paper's Tables 3 and 4",
+                       description="Modal analysis of the vehicle from the M, C, K matrices the "
+                                   "FMU assembles: natural and damped frequencies, periods, "
+                                   "damping ratios and dominant DOFs (Table 3); critical speeds "
+                                   "and amplification factors (Table 4).")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    p.add_argument("--on-track", action="store_true",
+                   help="also hold the wheelsets by the Hertz contact stiffness linearised at the "
+                        "static wheel load, and show how the frequencies move")
+    p.add_argument("--param", action="append", type=_parse_param, default=[],
+                   metavar="NAME=VALUE", help="set an FMU parameter first (repeatable), e.g. "
+                                              "--param primary.k=2e6")
+    p.add_argument("--wavelength", action="append", type=_positive_float, default=[],
+                   metavar="M", help="irregularity wavelength in m for the critical speeds "
+                                     "(repeatable; default 1 2 2.5 3 7.5 10 18.234)")
+    p.set_defaults(func=_cmd_modal)
+
+    p = sub.add_parser("track-service", help="serve track irregularities and contact over Zenoh",
+                       description="Serve the track irregularities and wheel-rail contact of one "
+                                   "or many runs over Eclipse Zenoh (peer mode, multicast "
+                                   "scouting off, loopback by default). Ctrl-C stops it.")
+    try:
+        from track_service.cli import add_arguments
+    except ImportError:  # the service part not installed in this checkout
+        add_arguments = None
+    if add_arguments is not None:
+        add_arguments(p)
+    p.set_defaults(func=_cmd_track_service)
+    return parser
+
+
+def _cmd_build_fmu(args: argparse.Namespace) -> int:
+    from vehicle_fmu.build import build_fmu
+
+    path = build_fmu(args.fmi, out=args.out, force=args.force)
+    print(path)
+    return 0
+
+
+def _cmd_modal(args: argparse.Namespace) -> int:
+    from orchestrator.modal_command import run_modal
+
+    return run_modal(dict(args.param), args.wavelength or None, args.on_track, args.json)
+
+
+def _cmd_track_service(args: argparse.Namespace) -> int:
+    from track_service.cli import main as service_main
+
+    return service_main(args)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except CommandError as exc:
+        print(f"railcosim {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"railcosim {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+def print_json(obj: object) -> None:
+    print(json.dumps(obj, indent=2, allow_nan=False, default=float))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,110 @@
+"""`railcosim modal`: the free vehicle's (and optionally the on-track vehicle's) modal analysis."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from orchestrator.cli import CommandError, print_json
+from vehicle_fmu.modal import (
+    DEFAULT_WAVELENGTHS_M,
+    ModalResult,
+    add_wheel_rail_stiffness,
+    fmu_matrices,
+    mac,
+    modal_analysis,
+)
+from vehicle_fmu.modal_report import table3, table4
+from vehicle_fmu.runtime import VehicleFMUError
+from vehicle_fmu.variables import PARAMETER_NAMES, SUBSTEPS_NAME
+
+N_WHEELS = 8
+
+
+def static_wheel_load_N(M: np.ndarray, gravity_mps2: float) -> float:
+    """Static load of one wheel. The vehicle is symmetric front/rear and left/right, so each of
+    the eight wheels carries an eighth of the weight of every body (z DOFs: 0, 3, 6, 9, 13, ...)."""
+    z_dofs = [0, 3, 6] + [9 + 4 * w for w in range(4)]
+    return float(sum(M[i, i] for i in z_dofs)) * gravity_mps2 / N_WHEELS
+
+
+def on_track_stiffness(M: np.ndarray, K: np.ndarray, gravity_mps2: float) -> tuple[np.ndarray, dict]:
+    from track_service.hertz import linearised_normal_stiffness
+    from track_service.parameters import ContactParameters
+
+    contact = ContactParameters()
+    load = static_wheel_load_N(M, gravity_mps2)
+    k_wheel = linearised_normal_stiffness(load, contact)
+    b0 = contact.contact_half_distance_m
+    info = {"static_wheel_load_N": load, "hertz_stiffness_N_per_m": k_wheel,
+            "contact_half_distance_m": b0}
+    return add_wheel_rail_stiffness(K, k_wheel, b0), info
+
+
+def _clean(obj: object) -> object:
+    """JSON has no NaN/inf: write null where a quantity does not exist."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def frequency_shift_table(free: ModalResult, track: ModalResult, M: np.ndarray) -> str:
+    """Each on-track mode against the free mode whose shape it resembles most (MAC)."""
+    lines = ["How the frequencies move on the track (each on-track mode matched to the free mode "
+             "of most similar shape, mass-weighted MAC):", ""]
+    header = f"{'on-track':>8} {'f_n Hz':>8} {'ζ':>6}  {'free':>5} {'f_n Hz':>8} {'MAC':>5}  dominant DOFs"
+    lines += [header, "-" * len(header)]
+    for m in track.modes:
+        scores = [mac(m.shape, f.shape, M) for f in free.modes]
+        best = int(np.argmax(scores))
+        f = free.modes[best]
+        match = f"{f.n:5d} {f.f_n:8.3f} {scores[best]:5.2f}" if scores[best] >= 0.5 else \
+            f"{'new':>5} {'':>8} {scores[best]:5.2f}"
+        lines.append(f"{m.n:8d} {m.f_n:8.3f} {m.zeta:6.3f}  {match}  " + ", ".join(m.dominant_dofs))
+    return "\n".join(lines)
+
+
+def run_modal(parameters: dict[str, float], wavelengths_m: list[float] | None, on_track: bool,
+              as_json: bool) -> int:
+    unknown = [name for name in parameters if name not in PARAMETER_NAMES and name != SUBSTEPS_NAME]
+    if unknown:
+        raise CommandError(f"unknown FMU parameter(s): {', '.join(unknown)} (see the FMU's "
+                           "modelDescription.xml or docs/vehicle_fmu.md for the names)")
+    try:
+        M, C, K = fmu_matrices(parameters)
+    except VehicleFMUError as exc:
+        raise CommandError(str(exc)) from None
+    wavelengths = tuple(wavelengths_m) if wavelengths_m else DEFAULT_WAVELENGTHS_M
+    free = modal_analysis(M, C, K, wavelengths)
+    track = info = None
+    if on_track:
+        gravity = parameters.get("gravity", 9.81)
+        K_track, info = on_track_stiffness(M, K, gravity)
+        track = modal_analysis(M, C, K_track, wavelengths)
+
+    if as_json:
+        out = free.to_json()
+        if track is not None:
+            out["on_track"] = {**track.to_json(), **(info or {})}
+        print_json(_clean(out))
+        return 0
+    print(table3(free))
+    print()
+    print(table4(free))
+    if track is not None and info is not None:
+        print()
+        print(f"On the track: each wheel held by the Hertz contact linearised at its static load "
+              f"{info['static_wheel_load_N'] / 1e3:.2f} kN: k = "
+              f"{info['hertz_stiffness_N_per_m']:.4g} N/m at y = ±{info['contact_half_distance_m']} m.")
+        print()
+        print(table3(track, title="Table 3 on the track"))
+        print()
+        print(table4(track, title="Table 4 on the track", paper_wavelengths=False))
+        print()
+        print(frequency_shift_table(free, track, M))
+    return 0

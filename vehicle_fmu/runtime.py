@@ -1,0 +1,236 @@
+"""Load and step the vehicle FMU (FMI 3.0 or 2.0) with FMPy.
+
+FMPy instantiates and initialises the FMU; the per-step calls (set inputs, doStep, get outputs)
+go straight to the shared library with preallocated ctypes arrays, because FMPy's pythonic
+getters allocate new arrays on every call.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import shutil
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from fmpy import extract, read_model_description
+
+from vehicle_fmu import variables as v
+
+FMI_OK, FMI_WARNING = 0, 1
+
+
+class VehicleFMUError(RuntimeError):
+    """An FMU call failed; the message carries what the FMU logged."""
+
+
+class VehicleFMU:
+    """One instance of the vehicle FMU, from instantiation to free.
+
+    Typical use: ``fmu = VehicleFMU(path); fmu.set_parameters({...}); fmu.initialize();``
+    then per step ``fmu.set_inputs(x); fmu.do_step(t, h); y = fmu.outputs()``.
+    """
+
+    def __init__(self, fmu_path: str | Path | None = None, fmi_version: int | None = None,
+                 instance_name: str = "vehicle") -> None:
+        if fmu_path is None:
+            from vehicle_fmu.build import build_fmu
+
+            fmu_path = build_fmu(fmi_version or 3)
+        self.path = Path(fmu_path)
+        self._unzip_dir = Path(extract(str(self.path), tempfile.mkdtemp(prefix="railcosim-")))
+        md = read_model_description(str(self._unzip_dir))
+        self.model_description = md
+        self.fmi_version = 3 if md.fmiVersion.startswith("3") else 2
+        if fmi_version is not None and fmi_version != self.fmi_version:
+            raise ValueError(f"{self.path} is an FMI {md.fmiVersion} FMU, not FMI {fmi_version}")
+        self.vr = {var.name: var.valueReference for var in md.modelVariables}
+        self.log: list[str] = []
+        self._time = 0.0
+        kwargs: dict[str, Any] = dict(
+            guid=md.guid, unzipDirectory=str(self._unzip_dir),
+            modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name,
+        )
+        if self.fmi_version == 3:
+            from fmpy.fmi3 import FMU3Slave
+
+            self._fmu = FMU3Slave(**kwargs)
+            self._fmu.instantiate(logMessage=self._log3)
+        else:
+            import fmpy
+            from fmpy.fmi2 import (
+                FMU2Slave,
+                fmi2CallbackAllocateMemoryTYPE,
+                fmi2CallbackFreeMemoryTYPE,
+                fmi2CallbackFunctions,
+                fmi2CallbackLoggerTYPE,
+            )
+            from fmpy.logging import addLoggerProxy
+
+            self._callbacks = fmi2CallbackFunctions()
+            self._callbacks.logger = fmi2CallbackLoggerTYPE(self._log2)
+            self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+            self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+            addLoggerProxy(ctypes.byref(self._callbacks))
+            self._fmu = FMU2Slave(**kwargs)
+            self._fmu.instantiate(callbacks=self._callbacks)
+        self._prepare_raw_calls()
+        self._initialized = False
+
+    # logging -------------------------------------------------------------------------------
+    def _log3(self, env: object, status: int, category: bytes, message: bytes) -> None:
+        self.log.append(message.decode("utf-8", "replace"))
+
+    def _log2(self, env: object, name: bytes, status: int, category: bytes, message: bytes) -> None:
+        self.log.append(message.decode("utf-8", "replace"))
+
+    def _check(self, status: int, what: str) -> None:
+        if status > FMI_WARNING:
+            detail = self.log[-1] if self.log else "no message"
+            raise VehicleFMUError(f"{what} failed: {detail}")
+
+    def _call(self, what: str, func: Any, *args: Any) -> Any:
+        """Call an FMPy wrapper, turning its exception into one that says what the FMU logged."""
+        try:
+            return func(*args)
+        except Exception as exc:
+            if isinstance(exc, VehicleFMUError):
+                raise
+            detail = self.log[-1] if self.log else str(exc)
+            raise VehicleFMUError(f"{what} failed: {detail}") from exc
+
+    # raw hot path -------------------------------------------------------------------------
+    def _prepare_raw_calls(self) -> None:
+        dll = self._fmu.dll
+        prefix = "fmi3" if self.fmi_version == 3 else "fmi2"
+        self._set_raw = getattr(dll, prefix + ("SetFloat64" if self.fmi_version == 3 else "SetReal"))
+        self._get_raw = getattr(dll, prefix + ("GetFloat64" if self.fmi_version == 3 else "GetReal"))
+        self._step_raw = getattr(dll, prefix + "DoStep")
+        self._instance = self._fmu.component
+        vr_type = ctypes.c_uint32
+        self._in_vrs = (vr_type * v.N_INPUTS)(*range(v.VR_INPUT_BASE, v.VR_INPUT_BASE + v.N_INPUTS))
+        self._out_vrs = (vr_type * v.N_OUTPUTS)(
+            *range(v.VR_OUTPUT_BASE, v.VR_OUTPUT_BASE + v.N_OUTPUTS))
+        self._inputs = np.zeros(v.N_INPUTS)
+        self._outputs = np.zeros(v.N_OUTPUTS)
+        self._in_ptr = self._inputs.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+        self._out_ptr = self._outputs.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+        if self.fmi_version == 3:
+            self._bool = ctypes.c_bool()
+            self._last = ctypes.c_double()
+
+    @property
+    def inputs(self) -> np.ndarray:
+        """The input buffer (N_INPUTS values, INPUT_NAMES order); write into it, then set_inputs()."""
+        return self._inputs
+
+    def set_inputs(self, values: np.ndarray | None = None) -> None:
+        if values is not None:
+            self._inputs[:] = values
+        if self.fmi_version == 3:
+            status = self._set_raw(self._instance, self._in_vrs, v.N_INPUTS, self._in_ptr,
+                                   v.N_INPUTS)
+        else:
+            status = self._set_raw(self._instance, self._in_vrs, v.N_INPUTS, self._in_ptr)
+        self._check(status, "setting the inputs")
+
+    def outputs(self) -> np.ndarray:
+        """Displacements, velocities and accelerations (75 values, OUTPUT_NAMES order).
+
+        The array is reused by the next call: copy it to keep it."""
+        if self.fmi_version == 3:
+            status = self._get_raw(self._instance, self._out_vrs, v.N_OUTPUTS, self._out_ptr,
+                                   v.N_OUTPUTS)
+        else:
+            status = self._get_raw(self._instance, self._out_vrs, v.N_OUTPUTS, self._out_ptr)
+        self._check(status, "reading the outputs")
+        return self._outputs
+
+    def do_step(self, time_s: float, step_s: float) -> None:
+        if self.fmi_version == 3:
+            b = ctypes.byref(self._bool)
+            status = self._step_raw(self._instance, time_s, step_s, True, b, b, b,
+                                    ctypes.byref(self._last))
+        else:
+            status = self._step_raw(self._instance, time_s, step_s, True)
+        self._check(status, f"doStep at t = {time_s:.9g} s")
+        self._time = time_s + step_s
+
+    # set-up ---------------------------------------------------------------------------------
+    def set_parameters(self, parameters: Mapping[str, float]) -> None:
+        """Set FMU parameters by name (before initialize). `substeps` is the integer one."""
+        for name, value in parameters.items():
+            if name not in self.vr:
+                raise KeyError(f"the vehicle FMU has no parameter '{name}'")
+            if name == v.SUBSTEPS_NAME:
+                if int(value) != value:
+                    raise ValueError(f"substeps must be an integer, got {value}")
+                setter = self._fmu.setInt32 if self.fmi_version == 3 else self._fmu.setInteger
+                self._call(f"setting '{name}'", setter, [self.vr[name]], [int(value)])
+            else:
+                setter = self._fmu.setFloat64 if self.fmi_version == 3 else self._fmu.setReal
+                self._call(f"setting '{name}'", setter, [self.vr[name]], [float(value)])
+
+    def initialize(self, start_time_s: float = 0.0) -> None:
+        """Enter and exit initialisation; the current inputs are the state at start_time_s."""
+        self.set_inputs()
+        if self.fmi_version == 3:
+            self._call("initialisation", self._fmu.enterInitializationMode, None, start_time_s)
+            self._call("initialisation", self._fmu.exitInitializationMode)
+        else:
+            self._call("initialisation", self._fmu.setupExperiment, None, start_time_s)
+            self._call("initialisation", self._fmu.enterInitializationMode)
+            self._call("initialisation", self._fmu.exitInitializationMode)
+        self._initialized = True
+        self._time = start_time_s
+
+    def get_float64(self, names: list[str]) -> np.ndarray:
+        getter = self._fmu.getFloat64 if self.fmi_version == 3 else self._fmu.getReal
+        return np.array(self._call("reading variables", getter, [self.vr[n] for n in names]))
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The assembled M, C, K (25x25, DOF order) — FMI 3 calculated parameters."""
+        if self.fmi_version != 3:
+            raise VehicleFMUError("M, C, K are array variables of the FMI 3 build only")
+        n = v.N_DOF * v.N_DOF
+        mats = [
+            np.array(self._call(f"reading {name}", self._fmu.getFloat64, [self.vr[name]], n))
+            for name in ("M", "C", "K")
+        ]
+        return tuple(m.reshape(v.N_DOF, v.N_DOF) for m in mats)  # type: ignore[return-value]
+
+    # FMU state ------------------------------------------------------------------------------
+    def get_state(self) -> object:
+        return self._call("getting the FMU state", self._fmu.getFMUState)
+
+    def set_state(self, state: object) -> None:
+        self._call("setting the FMU state", self._fmu.setFMUState, state)
+
+    def free_state(self, state: object) -> None:
+        self._call("freeing the FMU state", self._fmu.freeFMUState, state)
+
+    def serialize_state(self, state: object) -> bytes:
+        return bytes(self._call("serialising the FMU state", self._fmu.serializeFMUState, state))
+
+    def deserialize_state(self, data: bytes) -> object:
+        return self._call("deserialising the FMU state", self._fmu.deserializeFMUState, data)
+
+    # tear-down ------------------------------------------------------------------------------
+    def close(self) -> None:
+        if getattr(self, "_fmu", None) is None:
+            return
+        with contextlib.suppress(Exception):  # terminate after an error status may fail
+            self._fmu.terminate()
+        self._fmu.freeInstance()
+        self._fmu = None
+        shutil.rmtree(self._unzip_dir, ignore_errors=True)
+
+    def __enter__(self) -> VehicleFMU:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
