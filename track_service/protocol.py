@@ -213,8 +213,7 @@ def decode_header(data: bytes | bytearray | memoryview, *kinds: Kind) -> Header:
         raise BadKindError(f"message kind {kind.name}, expected {expected}")
     if body_size != len(data) - HEADER_SIZE:
         raise BadSizeError(
-            f"{kind.name}: header says body of {body_size} B, message carries "
-            f"{len(data) - HEADER_SIZE} B"
+            f"{kind.name}: header says body of {body_size} B, message carries {len(data) - HEADER_SIZE} B"
         )
     fixed = FIXED_BODY_SIZE.get(kind)
     if fixed is not None and body_size != fixed:
@@ -235,23 +234,35 @@ def check_run(header: Header, run_id: str) -> None:
 def _check_times(header: Header) -> None:
     if header.end_time_ns <= header.time_ns:
         raise BadValueError(
-            f"{header.kind.name}: end_time_ns {header.end_time_ns} is not after "
-            f"time_ns {header.time_ns}"
+            f"{header.kind.name}: end_time_ns {header.end_time_ns} is not after time_ns {header.time_ns}"
         )
 
 
-def _field(body: np.ndarray, f: FieldLayout) -> np.ndarray:
-    """View of field `f` in the float64 body array (which starts right after the header)."""
-    start = (f.offset - HEADER_SIZE) // F64.itemsize
-    return body[start : start + f.size // F64.itemsize].reshape(f.shape)
+def _slices(layout: tuple[FieldLayout, ...]) -> tuple[tuple[str, slice, tuple[int, ...]], ...]:
+    """(name, slice of the float64 body array, shape) per field; precomputed: it is per step."""
+    return tuple(
+        (f.name, slice((f.offset - HEADER_SIZE) // 8, (f.offset - HEADER_SIZE + f.size) // 8), f.shape)
+        for f in layout
+    )
 
 
-def _check_finite(values: np.ndarray, layout: tuple[FieldLayout, ...], what: str) -> None:
+_REQUEST_SLICES = _slices(REQUEST_LAYOUT)
+_REPLY_SLICES = _slices(REPLY_LAYOUT)
+_IRREGULARITY_SLICES = _slices(IRREGULARITY_LAYOUT)
+
+
+def _zero_or_one(values: np.ndarray) -> bool:
+    return bool(((values == 0) | (values == 1)).all())  # np.isin is ten times slower
+
+
+def _check_finite(
+    values: np.ndarray, slices: tuple[tuple[str, slice, tuple[int, ...]], ...], what: str
+) -> None:
     if np.isfinite(values).all():
         return
-    for f in layout:
-        if not np.isfinite(_field(values, f)).all():
-            raise NonFiniteError(f"{what}: field {f.name!r} has non-finite values")
+    for name, sl, _ in slices:
+        if not np.isfinite(values[sl]).all():
+            raise NonFiniteError(f"{what}: field {name!r} has non-finite values")
     raise NonFiniteError(f"{what}: non-finite values")  # unreachable unless layout is wrong
 
 
@@ -338,7 +349,7 @@ class ContactRequestEncoder:
             raise BadValueError(f"end_time_ns {end_time_ns} is not after time_ns {time_ns}")
         self._disp[...] = displacement
         self._vel[...] = velocity
-        _check_finite(self._values, REQUEST_LAYOUT, "contact request")
+        _check_finite(self._values, _REQUEST_SLICES, "contact request")
         _pack_header(
             self._buf,
             Kind.CONTACT_REQUEST,
@@ -357,7 +368,7 @@ def decode_contact_request(data: bytes, run_id: str) -> ContactRequest:
     check_run(header, run_id)
     _check_times(header)
     values = np.frombuffer(data, dtype=F64, offset=HEADER_SIZE).copy()
-    _check_finite(values, REQUEST_LAYOUT, "contact request")
+    _check_finite(values, _REQUEST_SLICES, "contact request")
     return ContactRequest(header, values[:16].reshape(4, 4), values[16:].reshape(4, 4))
 
 
@@ -371,15 +382,15 @@ class ContactReplyEncoder:
         self.run_id = run_id
         self._buf = bytearray(HEADER_SIZE + FIXED_BODY_SIZE[Kind.CONTACT_REPLY])
         self._values = np.frombuffer(self._buf, dtype=F64, offset=HEADER_SIZE)
-        self._views = {f.name: _field(self._values, f) for f in REPLY_LAYOUT}
+        self._views = {name: self._values[sl].reshape(shape) for name, sl, shape in _REPLY_SLICES}
 
     def encode(self, result: ContactResult, time_ns: int, end_time_ns: int, seq: int) -> bytearray:
         for name, view in self._views.items():
             value = np.asarray(getattr(result, name))
-            if name in BOOL_FIELDS and not np.isin(value, (0, 1)).all():
+            if name in BOOL_FIELDS and not _zero_or_one(value):
                 raise BadValueError(f"contact reply: {name} holds values other than 0/1")
             view[...] = value
-        _check_finite(self._values, REPLY_LAYOUT, "contact reply")
+        _check_finite(self._values, _REPLY_SLICES, "contact reply")
         _pack_header(
             self._buf,
             Kind.CONTACT_REPLY,
@@ -398,15 +409,12 @@ def decode_contact_reply(data: bytes, run_id: str) -> tuple[Header, ContactResul
     check_run(header, run_id)
     _check_times(header)
     values = np.frombuffer(data, dtype=F64, offset=HEADER_SIZE).copy()
-    _check_finite(values, REPLY_LAYOUT, "contact reply")
-    arrays: dict[str, np.ndarray] = {}
-    for f in REPLY_LAYOUT:
-        arr = _field(values, f)
-        if f.name in BOOL_FIELDS:
-            if not np.isin(arr, (0.0, 1.0)).all():
-                raise BadValueError(f"contact reply: {f.name} holds values other than 0/1")
-            arr = arr != 0.0
-        arrays[f.name] = arr
+    _check_finite(values, _REPLY_SLICES, "contact reply")
+    arrays = {name: values[sl].reshape(shape) for name, sl, shape in _REPLY_SLICES}
+    for name in BOOL_FIELDS:
+        if not _zero_or_one(arrays[name]):
+            raise BadValueError(f"contact reply: {name} holds values other than 0/1")
+        arrays[name] = arrays[name] != 0.0
     result = ContactResult(
         step=header.step,
         time_s=ns_to_s(header.time_ns),
@@ -430,16 +438,12 @@ class IrregularityEncoder:
         self._buf = bytearray(HEADER_SIZE + FIXED_BODY_SIZE[Kind.IRREGULARITY])
         self._values = np.frombuffer(self._buf, dtype=F64, offset=HEADER_SIZE)
 
-    def encode(
-        self, step: int, time_ns: int, end_time_ns: int, irregularity_m: np.ndarray
-    ) -> bytearray:
+    def encode(self, step: int, time_ns: int, end_time_ns: int, irregularity_m: np.ndarray) -> bytearray:
         shape = IRREGULARITY_LAYOUT[0].shape
         if np.shape(irregularity_m) != shape:
-            raise BadSizeError(
-                f"irregularity has shape {np.shape(irregularity_m)}, expected {shape}"
-            )
+            raise BadSizeError(f"irregularity has shape {np.shape(irregularity_m)}, expected {shape}")
         self._values[...] = np.ravel(irregularity_m)
-        _check_finite(self._values, IRREGULARITY_LAYOUT, "irregularity")
+        _check_finite(self._values, _IRREGULARITY_SLICES, "irregularity")
         _pack_header(
             self._buf,
             Kind.IRREGULARITY,
@@ -458,7 +462,7 @@ def decode_irregularity(data: bytes, run_id: str) -> Irregularity:
     check_run(header, run_id)
     _check_times(header)
     values = np.frombuffer(data, dtype=F64, offset=HEADER_SIZE).copy()
-    _check_finite(values, IRREGULARITY_LAYOUT, "irregularity")
+    _check_finite(values, _IRREGULARITY_SLICES, "irregularity")
     return Irregularity(header, values.reshape(IRREGULARITY_LAYOUT[0].shape))
 
 
@@ -483,9 +487,7 @@ def encode_error(
     """Error reply; step, times and seq echo the request when its header could be read."""
     text = message.encode("utf-8", "replace")[:4096]
     buf = bytearray(HEADER_SIZE + ERROR_CODE.size + len(text))
-    _pack_header(
-        buf, Kind.ERROR_REPLY, run_id, step, time_ns, end_time_ns, seq, len(buf) - HEADER_SIZE
-    )
+    _pack_header(buf, Kind.ERROR_REPLY, run_id, step, time_ns, end_time_ns, seq, len(buf) - HEADER_SIZE)
     ERROR_CODE.pack_into(buf, HEADER_SIZE, code)
     buf[HEADER_SIZE + ERROR_CODE.size :] = text
     return bytes(buf)

@@ -1,0 +1,101 @@
+"""`railcosim track-service`: the track/contact service alone (also `python -m track_service`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from types import FrameType
+
+import zenoh
+
+from track_service import keys
+from track_service.service import TrackService
+from track_service.zenoh_config import (
+    DEFAULT_ENDPOINT,
+    ZenohConfigError,
+    add_zenoh_arguments,
+    config_from_args,
+    open_session,
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_arguments(parser)
+    parser.add_argument(
+        "--run-id", action="append", dest="run_ids", metavar="ID",
+        help="serve only this run id (repeatable); default: any run under railcosim/*/…",
+    )  # fmt: skip
+    parser.epilog = (
+        f"Without --listen or --config it listens on {DEFAULT_ENDPOINT} only "
+        "(peer mode, multicast scouting off)."
+    )
+
+
+@contextmanager
+def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
+    """SIGINT and SIGTERM set `stop` instead of raising, so shutdown is orderly."""
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signals can only be handled in the main thread; the caller stops us
+        return
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def listening_on(session: zenoh.Session, config: zenoh.Config) -> list[str]:
+    """Actual locators if the admin space is on (it resolves port 0), else the configured ones."""
+    zid = str(session.zid())
+    for reply in session.get(f"@/{zid}/peer", timeout=0.3):
+        if reply.ok is not None:
+            try:
+                return list(json.loads(reply.ok.payload.to_bytes())["locators"])
+            except (ValueError, KeyError, TypeError):
+                break
+    endpoints = json.loads(config.get_json("listen/endpoints"))
+    if isinstance(endpoints, dict):  # a mode-dependent value from a config file
+        mode = json.loads(config.get_json("mode")) or "peer"
+        endpoints = endpoints.get(mode, [])
+    return list(endpoints)
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        config = config_from_args(args, default_listen=[DEFAULT_ENDPOINT])
+        run_ids = None if not args.run_ids else [keys.validate_run_id(r) for r in args.run_ids]
+    except (ZenohConfigError, ValueError) as exc:
+        print(f"railcosim track-service: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    with _stop_on_signals(stop):
+        try:
+            session = open_session(config)
+        except zenoh.ZError as exc:
+            print(f"railcosim track-service: cannot open a Zenoh session: {exc}", file=sys.stderr)
+            return 1
+        try:
+            with TrackService(session, run_ids) as service:
+                where = ", ".join(listening_on(session, config)) or "no endpoint (connect only)"
+                runs = ", ".join(service.patterns) if run_ids else "any run id"
+                print(
+                    f"railcosim track-service: listening on {where}; serving {runs} "
+                    f"(keys {keys.PREFIX}/<run_id>/track/…); Ctrl-C to stop",
+                    flush=True,
+                )
+                while not stop.wait(0.1):  # short waits: signal handlers run between them
+                    pass
+        finally:
+            session.close()
+    print("railcosim track-service: stopped", flush=True)
+    return 0
