@@ -1,0 +1,173 @@
+"""The vehicle FMU as a standard FMU: validation, FMI 2/3 equivalence, state, bad input."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy.validation import validate_fmu
+
+from vehicle_fmu import variables as v
+from vehicle_fmu.runtime import VehicleFMU, VehicleFMUError
+
+Z_DOFS = [0, 3, 6, 9, 13, 17, 21]
+
+
+def _inputs_at(step: int) -> np.ndarray:
+    """Deterministic, varying inputs: forces, Jacobians and rail motion on every wheelset."""
+    x = np.zeros(v.N_INPUTS)
+    t = step * 1e-3
+    for w in range(v.N_WHEELSETS):
+        base = w * v.INPUTS_PER_WHEELSET
+        x[base + v.IN_FORCE: base + v.IN_FORCE + 4] = [2e4 * math.sin(40 * t + w), 1e3, 50.0, -20.0]
+        jac = -np.diag([2e9, 1e7, 1e9, 1e7]) - 1e6 * np.ones((4, 4))
+        x[base + v.IN_DFDU: base + v.IN_DFDU + 16] = jac.ravel()
+        x[base + v.IN_DFDV: base + v.IN_DFDV + 16] = (-np.diag([1e5, 2e5, 1e4, 1e4])).ravel()
+        x[base + v.IN_RAIL: base + v.IN_RAIL + 4] = [1e-3 * math.sin(12 * t + w), 0, 1e-4, 0]
+        x[base + v.IN_RAIL_RATE: base + v.IN_RAIL_RATE + 4] = [12e-3 * math.cos(12 * t + w), 0, 0, 0]
+    return x
+
+
+def _run(fmu: VehicleFMU, first: int, n: int, h: float = 1e-3) -> np.ndarray:
+    out = []
+    for k in range(first, first + n):
+        fmu.set_inputs(_inputs_at(k + 1))
+        fmu.do_step(k * h, h)
+        out.append(fmu.outputs().copy())
+    return np.array(out)
+
+
+@pytest.mark.parametrize("fmi", [3, 2])
+def test_fmu_passes_fmpy_validation(fmi: int, fmu3_path: Path, fmu2_path: Path) -> None:
+    path = fmu3_path if fmi == 3 else fmu2_path
+    assert validate_fmu(str(path)) == []
+
+
+def test_fmu_is_a_source_fmu_fmpy_can_rebuild(fmu3_path: Path, tmp_path: Path) -> None:
+    import zipfile
+
+    from fmpy import extract, read_model_description
+    from fmpy.build import build_platform_binary
+
+    with zipfile.ZipFile(fmu3_path) as zf:
+        names = zf.namelist()
+    assert "sources/buildDescription.xml" in names and "sources/model.c" in names
+    unzip = Path(extract(str(fmu3_path), str(tmp_path / "fmu")))
+    binaries = list((unzip / "binaries").rglob("*.so"))
+    assert binaries
+    for b in binaries:
+        b.unlink()
+    (tmp_path / "build").mkdir()
+    build_platform_binary(unzip, build_dir=tmp_path / "build")
+    assert list((unzip / "binaries").rglob("*.so"))
+    assert read_model_description(str(unzip)).coSimulation.modelIdentifier == "railcosim_vehicle"
+
+
+def test_fmi2_and_fmi3_builds_give_the_same_trajectory(fmu3_path: Path, fmu2_path: Path) -> None:
+    runs = []
+    for path in (fmu3_path, fmu2_path):
+        with VehicleFMU(path) as fmu:
+            fmu.set_parameters({"initial.carbody.z": 0.01, "initial.wheelset2.y_rate": 0.05,
+                                "substeps": 4})
+            fmu.set_inputs(_inputs_at(0))
+            fmu.initialize()
+            runs.append(_run(fmu, 0, 200))
+    assert np.isfinite(runs[0]).all() and np.abs(runs[0]).max() > 0
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize("fmi", [3, 2])
+def test_restored_state_continues_bit_for_bit(fmi: int, fmu3_path: Path, fmu2_path: Path) -> None:
+    path = fmu3_path if fmi == 3 else fmu2_path
+    with VehicleFMU(path) as fmu:
+        fmu.set_parameters({"initial.bogie1.roll": 0.002})
+        fmu.set_inputs(_inputs_at(0))
+        fmu.initialize()
+        _run(fmu, 0, 50)
+        state = fmu.get_state()
+        blob = fmu.serialize_state(state)
+        reference = _run(fmu, 50, 100)
+        fmu.set_state(state)
+        np.testing.assert_array_equal(_run(fmu, 50, 100), reference)
+        fmu.free_state(state)
+    # a serialised state restored in a fresh instance continues the same way
+    with VehicleFMU(path, instance_name="restored") as fresh:
+        fresh.set_inputs(_inputs_at(0))
+        fresh.initialize()
+        restored = fresh.deserialize_state(blob)
+        fresh.set_state(restored)
+        np.testing.assert_array_equal(_run(fresh, 50, 100), reference)
+
+
+def test_corrupt_serialised_state_is_refused(fmu3_path: Path) -> None:
+    with VehicleFMU(fmu3_path) as fmu:
+        fmu.initialize()
+        blob = bytearray(fmu.serialize_state(fmu.get_state()))
+        blob[0] ^= 0xFF
+        with pytest.raises(VehicleFMUError):
+            fmu.deserialize_state(bytes(blob))
+
+
+def test_gravity_acts_on_every_body(fmu3_path: Path) -> None:
+    with VehicleFMU(fmu3_path) as fmu:
+        fmu.set_parameters({"gravity": 9.81})
+        fmu.initialize()
+        accel = fmu.outputs()[2 * v.N_DOF:].copy()
+    np.testing.assert_allclose(accel[Z_DOFS], -9.81, rtol=1e-12)
+    others = np.delete(accel, Z_DOFS)
+    assert np.all(others == 0.0)
+
+
+def test_matrices_are_symmetric_with_classical_damping(vehicle_matrices) -> None:
+    M, C, K = vehicle_matrices
+    assert np.count_nonzero(M - np.diag(np.diag(M))) == 0
+    np.testing.assert_allclose(K, K.T, rtol=0, atol=1e-6)
+    # every c/k ratio of Table 1 is 0.02 s
+    np.testing.assert_allclose(C, 0.02 * K, rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "rule"),
+    [
+        ("carbody.m", 0.0, "positive"),
+        ("wheelset.Izz", -989.0, "positive"),
+        ("primary.k", -1.0, "non-negative"),
+        ("secondary.c", float("nan"), "non-negative"),
+        ("geometry.axle_distance", float("inf"), "positive"),
+        ("initial.carbody.z", float("nan"), "finite"),
+    ],
+)
+def test_bad_parameters_are_refused_with_their_name(fmu3_path: Path, name: str, value: float,
+                                                     rule: str) -> None:
+    with VehicleFMU(fmu3_path) as fmu:
+        fmu.set_parameters({name: value})
+        with pytest.raises(VehicleFMUError) as err:
+            fmu.initialize()
+    assert f"'{name}'" in str(err.value) and rule in str(err.value)
+
+
+@pytest.mark.parametrize("fmi", [3, 2])
+def test_zero_substeps_refused(fmi: int, fmu3_path: Path, fmu2_path: Path) -> None:
+    with VehicleFMU(fmu3_path if fmi == 3 else fmu2_path) as fmu:
+        fmu.set_parameters({"substeps": 0})
+        with pytest.raises(VehicleFMUError, match="'substeps'"):
+            fmu.initialize()
+
+
+def test_non_finite_input_stops_the_step_naming_it(fmu3_path: Path) -> None:
+    with VehicleFMU(fmu3_path) as fmu:
+        fmu.initialize()
+        x = np.zeros(v.N_INPUTS)
+        x[v.INPUTS_PER_WHEELSET * 2 + 1] = float("nan")
+        fmu.set_inputs(x)
+        with pytest.raises(VehicleFMUError, match="wheelset3.force_y"):
+            fmu.do_step(0.0, 1e-3)
+
+
+def test_parameters_cannot_change_after_initialisation(fmu3_path: Path) -> None:
+    with VehicleFMU(fmu3_path) as fmu:
+        fmu.initialize()
+        with pytest.raises(VehicleFMUError, match="before initialisation"):
+            fmu.set_parameters({"carbody.m": 50000.0})
