@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+
+from orchestrator.errors import CommandError
 
 EPILOG = """\
 examples:
@@ -17,10 +18,6 @@ examples:
   railcosim build-fmu --fmi 2 --out vehicle.fmu
   railcosim track-service --listen tcp/127.0.0.1:7447
 """
-
-
-class CommandError(Exception):
-    """A user-facing error: printed without a traceback, exit status 2."""
 
 
 def _parse_param(text: str) -> tuple[str, float]:
@@ -124,10 +121,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"railcosim {args.command}: interrupted", file=sys.stderr)
         return 130
-
-
-def print_json(obj: object) -> None:
-    print(json.dumps(obj, indent=2, allow_nan=False, default=float))
 
 
 if __name__ == "__main__":

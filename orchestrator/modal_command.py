@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 
-from orchestrator.cli import CommandError, print_json
+from orchestrator.errors import CommandError
 from vehicle_fmu.modal import (
     DEFAULT_WAVELENGTHS_M,
     ModalResult,
@@ -91,7 +92,7 @@ def run_modal(parameters: dict[str, float], wavelengths_m: list[float] | None, o
         out = free.to_json()
         if track is not None:
             out["on_track"] = {**track.to_json(), **(info or {})}
-        print_json(_clean(out))
+        print(json.dumps(_clean(out), indent=2, allow_nan=False))
         return 0
     print(table3(free))
     print()

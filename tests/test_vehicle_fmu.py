@@ -162,7 +162,7 @@ def test_non_finite_input_stops_the_step_naming_it(fmu3_path: Path) -> None:
         x = np.zeros(v.N_INPUTS)
         x[v.INPUTS_PER_WHEELSET * 2 + 1] = float("nan")
         fmu.set_inputs(x)
-        with pytest.raises(VehicleFMUError, match="wheelset3.force_y"):
+        with pytest.raises(VehicleFMUError, match=r"wheelset3\.force_y"):
             fmu.do_step(0.0, 1e-3)
 
 
