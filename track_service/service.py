@@ -124,26 +124,18 @@ class TrackService:
         self._runs: dict[str, _Run] = {}
         self._lock = threading.Lock()
         self._closed = False
-        self.patterns = (
-            [keys.ANY_RUN] if run_ids is None else [keys.validate_run_id(r) for r in run_ids]
-        )
+        self.patterns = [keys.ANY_RUN] if run_ids is None else [keys.validate_run_id(r) for r in run_ids]
         self._declared: list[Any] = []
         try:
             # Subscriber and queryable first, token last: a client that sees the token can send.
             for run in self.patterns:
                 self._declared.append(
-                    session.declare_subscriber(
-                        keys.contact_request_key(run), self._on_contact_request
-                    )
+                    session.declare_subscriber(keys.contact_request_key(run), self._on_contact_request)
                 )
                 self._declared.append(
-                    session.declare_queryable(
-                        keys.configure_key(run), self._on_configure, complete=True
-                    )
+                    session.declare_queryable(keys.configure_key(run), self._on_configure, complete=True)
                 )
-            self._tokens = [
-                session.liveliness().declare_token(keys.alive_key(run)) for run in self.patterns
-            ]
+            self._tokens = [session.liveliness().declare_token(keys.alive_key(run)) for run in self.patterns]
         except Exception:
             self.close()
             raise
@@ -303,11 +295,10 @@ class TrackService:
             run.last_step, run.last_time_ns, run.last_end_time_ns = (
                 h.step, h.time_ns, h.end_time_ns,
             )  # fmt: skip
-            run.irregularity_pub.put(
-                run.irregularity_encoder.encode(
-                    h.step, h.time_ns, h.end_time_ns, result.irregularity_m
+            if run.irregularity_pub.matching_status:  # spare the encoding when nobody listens
+                run.irregularity_pub.put(
+                    run.irregularity_encoder.encode(h.step, h.time_ns, h.end_time_ns, result.irregularity_m)
                 )
-            )
 
     def _send_error(
         self,
@@ -321,6 +312,4 @@ class TrackService:
         if run is not None:
             run.reply_pub.put(payload)
         elif not self._closed:
-            self._session.put(
-                keys.contact_reply_key(run_id), payload, congestion_control=CONGESTION
-            )
+            self._session.put(keys.contact_reply_key(run_id), payload, congestion_control=CONGESTION)
