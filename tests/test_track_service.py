@@ -314,19 +314,34 @@ def test_timeout_when_the_service_stops_answering(session: zenoh.Session) -> Non
 # ---------------------------------------------------------------- its own process
 
 
-def test_service_in_its_own_process_and_sigint_stops_it() -> None:
-    model = real_model()
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+def start_service_process(*args: str) -> tuple[subprocess.Popen[str], str]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, PYTHONPATH=str(REPO), RUST_LOG="error")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "track_service", "--listen", endpoint],
+        [sys.executable, "-m", "track_service", "--listen", endpoint, *args],
         cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
+    assert proc.stdout is not None and proc.stderr is not None
+    banner = proc.stdout.readline()  # printed once it serves
+    if f"listening on {endpoint}" not in banner:
+        proc.kill()
+        pytest.fail(f"unexpected banner {banner!r}; stderr: {proc.stderr.read()}")
+    return proc, endpoint
+
+
+def stop_within_a_second(proc: subprocess.Popen[str], sig: signal.Signals) -> None:
+    start = time.monotonic()
+    proc.send_signal(sig)
+    rc = proc.wait(timeout=5)
+    assert time.monotonic() - start < 1.0
+    assert rc == 0
+    assert "stopped" in proc.stdout.read()  # type: ignore[union-attr]
+
+
+def test_service_in_its_own_process_and_sigint_stops_it() -> None:
+    model = real_model()
+    proc, endpoint = start_service_process()
     try:
-        assert proc.stdout is not None
-        banner = proc.stdout.readline()
-        assert f"listening on {endpoint}" in banner, banner + proc.stderr.read()  # type: ignore[union-attr]
         config = model_config()
         direct = model.TrackModel.from_config(config)
         with (
@@ -339,12 +354,28 @@ def test_service_in_its_own_process_and_sigint_stops_it() -> None:
                 t0, t1 = step * H_NS, (step + 1) * H_NS
                 got = client.contact(step, t0, t1, disp, vel)
                 assert_bitwise_equal(got, direct.evaluate(step, p.ns_to_s(t0), p.ns_to_s(t1), disp, vel))
-        start = time.monotonic()
-        proc.send_signal(signal.SIGINT)
-        rc = proc.wait(timeout=5)
-        assert time.monotonic() - start < 1.0
-        assert rc == 0
-        assert "stopped" in proc.stdout.read()
+        stop_within_a_second(proc, signal.SIGINT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+
+
+def test_sigterm_stops_the_service_process_and_its_token_goes() -> None:
+    proc, endpoint = start_service_process("--run-id", "term-run")
+    try:
+        with (
+            open_session(build_config(connect=[endpoint])) as session,
+            TrackClient(session, "term-run", TIMEOUT_S) as client,
+        ):
+            client.wait_until_alive(10.0)
+            gone: queue.Queue[zenoh.SampleKind] = queue.Queue()
+            watch = session.liveliness().declare_subscriber(
+                keys.alive_key("term-run"), lambda s: gone.put(s.kind)
+            )
+            stop_within_a_second(proc, signal.SIGTERM)
+            assert gone.get(timeout=TIMEOUT_S) == zenoh.SampleKind.DELETE
+            watch.undeclare()
     finally:
         if proc.poll() is None:
             proc.kill()

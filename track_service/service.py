@@ -239,7 +239,7 @@ class TrackService:
         # of it, so the reply to step 0 is not published to nobody (the slow-joiner problem).
         deadline = time.monotonic() + self._match_timeout_s
         while not run.reply_pub.matching_status:
-            if time.monotonic() > deadline:
+            if time.monotonic() > deadline or self._closed:
                 return False
             time.sleep(0.001)
         return True
