@@ -171,9 +171,7 @@ def test_non_finite_request_names_the_field(bad: float) -> None:
 
 
 def test_non_finite_reply_names_the_field() -> None:
-    data = bytes(
-        p.ContactReplyEncoder(RUN).encode(random_result(np.random.default_rng(5)), 0, 1, 1)
-    )
+    data = bytes(p.ContactReplyEncoder(RUN).encode(random_result(np.random.default_rng(5)), 0, 1, 1))
     offset = next(f.offset for f in p.REPLY_LAYOUT if f.name == "stiffness_jacobian")
     with pytest.raises(p.NonFiniteError, match="'stiffness_jacobian'"):
         p.decode_contact_reply(patch_f64(data, offset + 16, float("nan")), RUN)
@@ -193,14 +191,17 @@ def test_encoders_refuse_non_finite_and_wrong_shapes() -> None:
         p.ContactReplyEncoder(RUN).encode(result, 0, 1, 1)
     with pytest.raises(p.NonFiniteError, match="'irregularity_m'"):
         p.IrregularityEncoder(RUN).encode(0, 0, 1, np.full((4, 2, 2), np.nan))
-    with pytest.raises(p.NonFiniteError):
-        p.encode_configure_request(RUN, {"speed_mps": float("nan")})
+    with pytest.raises(p.NonFiniteError, match=r"contact\.radii\[1\] is NaN"):
+        p.encode_configure_request(RUN, {"contact": {"radii": [1.0, float("nan")]}})
+
+
+def test_configure_keeps_infinity_but_not_nan() -> None:
+    cfg = {"contact": {"wheel_transverse_radius_m": float("inf"), "x": -float("inf")}}
+    assert p.decode_configure_request(p.encode_configure_request(RUN, cfg), RUN) == cfg
 
 
 def test_in_contact_must_be_zero_or_one() -> None:
-    data = bytes(
-        p.ContactReplyEncoder(RUN).encode(random_result(np.random.default_rng(7)), 0, 1, 1)
-    )
+    data = bytes(p.ContactReplyEncoder(RUN).encode(random_result(np.random.default_rng(7)), 0, 1, 1))
     offset = next(f.offset for f in p.REPLY_LAYOUT if f.name == "in_contact")
     with pytest.raises(p.BadValueError, match="in_contact"):
         p.decode_contact_reply(patch_f64(data, offset, 0.5), RUN)

@@ -269,16 +269,33 @@ def _check_finite(
 # ---------------------------------------------------------------- configure (JSON bodies)
 
 
-def _reject_constant(name: str) -> float:
-    raise NonFiniteError(f"JSON body contains {name}")
+# Configuration may hold ±infinity (e.g. a conical tread's transverse radius), which Python's
+# JSON writes as Infinity; NaN is never a meaningful parameter and is refused both ways.
+def _parse_constant(name: str) -> float:
+    if name == "NaN":
+        raise NonFiniteError("JSON body contains NaN")
+    return float(name.replace("Infinity", "inf"))
+
+
+def _find_nan(obj: Any, path: str) -> str | None:
+    if isinstance(obj, float) and math.isnan(obj):
+        return path
+    if isinstance(obj, Mapping):
+        items = ((f"{path}.{k}" if path else str(k), v) for k, v in obj.items())
+    elif isinstance(obj, list | tuple):
+        items = ((f"{path}[{i}]", v) for i, v in enumerate(obj))
+    else:
+        return None
+    return next((found for key, v in items if (found := _find_nan(v, key)) is not None), None)
 
 
 def _encode_json(kind: Kind, run_id: str, obj: Mapping[str, Any]) -> bytes:
+    nan_at = _find_nan(obj, "")
+    if nan_at is not None:
+        raise NonFiniteError(f"{kind.name}: {nan_at} is NaN")
     try:
-        body = json.dumps(dict(obj), allow_nan=False, separators=(",", ":")).encode()
-    except ValueError as exc:  # NaN or infinity in the mapping
-        raise NonFiniteError(f"{kind.name}: {exc}") from None
-    except TypeError as exc:
+        body = json.dumps(dict(obj), separators=(",", ":")).encode()
+    except (TypeError, ValueError) as exc:
         raise BadValueError(f"{kind.name}: not JSON-serialisable: {exc}") from None
     buf = bytearray(HEADER_SIZE + len(body))
     _pack_header(buf, kind, run_id, 0, 0, 0, 0, len(body))
@@ -290,7 +307,7 @@ def _decode_json(data: bytes, kind: Kind, run_id: str) -> tuple[Header, dict[str
     header = decode_header(data, kind)
     check_run(header, run_id)
     try:
-        obj = json.loads(bytes(data[HEADER_SIZE:]).decode("utf-8"), parse_constant=_reject_constant)
+        obj = json.loads(bytes(data[HEADER_SIZE:]).decode("utf-8"), parse_constant=_parse_constant)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise BadValueError(f"{kind.name}: body is not UTF-8 JSON: {exc}") from None
     if not isinstance(obj, dict):
