@@ -1,0 +1,192 @@
+"""The co-simulation master: exchanges between the vehicle FMU and the track/contact side.
+
+One communication step n, t_n → t_n + H (DESIGN.md): read the wheelset kinematics from the FMU
+at t_n; ask the contact for t_n (and the rail at t_n + H); set forces, Jacobians and rail motion
+as FMU inputs; doStep(H). Schemes:
+
+- ``newmark``: the FMU treats the contact Jacobians implicitly (stable with stiff Hertz contact
+  at H of milliseconds);
+- ``explicit``: zero-order hold of the forces, Jacobians zero (the classic master, a baseline);
+- ``iterative``: the step is repeated from the saved FMU state, with the Jacobians corrected by a
+  Broyden (secant) update, until the force predicted for the step end matches the contact
+  evaluated there (the interface residual) within tolerance.
+
+The interface residual of every scheme is the same quantity: the contact force at t_{n+1} minus
+the force the FMU assumed for t_{n+1}, max over the wheelsets' (z, y, roll, yaw) components.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from track_service.result import ContactResult
+from vehicle_fmu import variables as v
+from vehicle_fmu.runtime import VehicleFMU
+
+WS = slice(9, 25)  # wheelset DOFs in the 25-DOF order
+N_IN = v.INPUTS_PER_WHEELSET
+
+
+class ContactSource(Protocol):
+    """Where contact comes from: the Zenoh `TrackClient`, or `InProcessContact`."""
+
+    def contact(self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray,
+                velocity: np.ndarray) -> ContactResult: ...
+
+
+class InProcessContact:
+    """A `TrackModel` called directly, with the client's signature (times in integer ns)."""
+
+    def __init__(self, model: object) -> None:
+        self.model = model
+        self.last_round_trip_s = float("nan")
+
+    def contact(self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray,
+                velocity: np.ndarray) -> ContactResult:
+        t0 = time.perf_counter()
+        result = self.model.evaluate(step, time_ns * 1e-9, end_time_ns * 1e-9,  # type: ignore[attr-defined]
+                                     displacement, velocity)
+        self.last_round_trip_s = time.perf_counter() - t0
+        return result
+
+
+def wheelset_kinematics(outputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(4, 4) displacements and velocities of the wheelsets' (z, y, roll, yaw) from FMU outputs."""
+    return (outputs[WS].reshape(4, 4).copy(),
+            outputs[v.N_DOF + 9: v.N_DOF + 25].reshape(4, 4).copy())
+
+
+def pack_inputs(inputs: np.ndarray, contact: ContactResult, jacobians: bool,
+                stiffness: np.ndarray | None = None, damping: np.ndarray | None = None) -> None:
+    """Write the contact into the FMU input vector (layout: vehicle_fmu/variables.py)."""
+    block = inputs.reshape(v.N_WHEELSETS, N_IN)
+    block[:, v.IN_FORCE:v.IN_FORCE + 4] = contact.generalized_force
+    if jacobians:
+        ku = contact.stiffness_jacobian if stiffness is None else stiffness
+        cv = contact.damping_jacobian if damping is None else damping
+        block[:, v.IN_DFDU:v.IN_DFDU + 16] = ku.reshape(4, 16)
+        block[:, v.IN_DFDV:v.IN_DFDV + 16] = cv.reshape(4, 16)
+    else:
+        block[:, v.IN_DFDU:v.IN_DFDV + 16] = 0.0
+    block[:, v.IN_RAIL:v.IN_RAIL + 4] = contact.rail_offset
+    block[:, v.IN_RAIL_RATE:v.IN_RAIL_RATE + 4] = contact.rail_rate
+
+
+@dataclass
+class StepRecord:
+    """What one communication step produced, for the recording: state and contact at t_n."""
+
+    step: int
+    time_ns: int
+    outputs: np.ndarray  # (75,) FMU outputs at t_n
+    contact: ContactResult  # contact at t_n for that state
+    cosim: dict[str, float] = field(default_factory=dict)
+
+
+class CoSimulation:
+    """Steps the FMU against a contact source with one of the partitioned schemes."""
+
+    def __init__(self, fmu: VehicleFMU, source: ContactSource, scheme: str, step_ns: int,
+                 iterations_max: int = 20, tolerance_N: float = 1.0) -> None:
+        if scheme not in ("newmark", "explicit", "iterative"):
+            raise ValueError(f"unknown coupling scheme {scheme!r}")
+        self.fmu, self.source, self.scheme = fmu, source, scheme
+        self.step_ns, self.h = step_ns, step_ns * 1e-9
+        self.iterations_max, self.tolerance_N = iterations_max, tolerance_N
+        self._next: ContactResult | None = None  # contact at t_n already known (iterative)
+        self._predicted_end: np.ndarray | None = None  # force the FMU assumed for t_n
+        self._state: object | None = None
+
+    def initialize(self, initial_displacement: np.ndarray, start_ns: int = 0) -> None:
+        """Set the initial state, the contact at the start as inputs, and initialise the FMU."""
+        params = {f"initial.{n}": float(x) for n, x in zip(v.DOF_NAMES, initial_displacement,
+                                                            strict=True)}
+        self.fmu.set_parameters(params)
+        disp = initial_displacement[WS].reshape(4, 4)
+        first = self.source.contact(0, start_ns, start_ns, disp, np.zeros((4, 4)))
+        # the rail at t_0 is the step start of the first doStep
+        pack_inputs(self.fmu.inputs, first, jacobians=self.scheme != "explicit")
+        self.fmu.initialize(start_ns * 1e-9)
+
+    def _predicted(self, contact: ContactResult, ku: np.ndarray, cv: np.ndarray,
+                   start: np.ndarray, end: np.ndarray, rail_start: tuple[np.ndarray, np.ndarray],
+                   ) -> np.ndarray:
+        """The force the FMU's linearisation gives at the step end (4, 4)."""
+        du = (end[WS] - start[WS]).reshape(4, 4) - (contact.rail_offset - rail_start[0])
+        dv = ((end[v.N_DOF + 9: v.N_DOF + 25] - start[v.N_DOF + 9: v.N_DOF + 25]).reshape(4, 4)
+              - (contact.rail_rate - rail_start[1]))
+        if self.scheme == "explicit":
+            return contact.generalized_force.copy()
+        return contact.generalized_force + np.einsum("wij,wj->wi", ku, du) + np.einsum(
+            "wij,wj->wi", cv, dv)
+
+    def step(self, n: int) -> StepRecord:
+        t_ns = n * self.step_ns
+        end_ns = t_ns + self.step_ns
+        start = self.fmu.outputs().copy()
+        disp, vel = wheelset_kinematics(start)
+        t0 = time.perf_counter()
+        contact = self._next or self.source.contact(n, t_ns, end_ns, disp, vel)
+        rtt_s = time.perf_counter() - t0 if self._next is None else 0.0
+        self._next = None
+        residual = (float(np.abs(contact.generalized_force - self._predicted_end).max())
+                    if self._predicted_end is not None else 0.0)
+        # rail at the step start = what the previous exchange gave as its end
+        block = self.fmu.inputs.reshape(v.N_WHEELSETS, N_IN)
+        rail_start = (block[:, v.IN_RAIL:v.IN_RAIL + 4].copy(),
+                      block[:, v.IN_RAIL_RATE:v.IN_RAIL_RATE + 4].copy())
+        ku, cv = contact.stiffness_jacobian.copy(), contact.damping_jacobian.copy()
+        iterations, fmu_s = 1, 0.0
+        if self.scheme == "iterative":
+            self._state = self.fmu.get_state() if self._state is None else self._save_state()
+        while True:
+            pack_inputs(self.fmu.inputs, contact, self.scheme != "explicit", ku, cv)
+            t1 = time.perf_counter()
+            self.fmu.set_inputs()
+            self.fmu.do_step(t_ns * 1e-9, self.h)
+            end = self.fmu.outputs().copy()
+            fmu_s += time.perf_counter() - t1
+            predicted = self._predicted(contact, ku, cv, start, end, rail_start)
+            if self.scheme != "iterative":
+                break
+            d_end, v_end = wheelset_kinematics(end)
+            after = self.source.contact(n + 1, end_ns, end_ns + self.step_ns, d_end, v_end)
+            r = after.generalized_force - predicted
+            if float(np.abs(r).max()) <= self.tolerance_N or iterations >= self.iterations_max:
+                self._next, predicted = after, after.generalized_force
+                break
+            ku, cv = _broyden(ku, cv, r, start, end, contact, rail_start, self.h)
+            self.fmu.set_state(self._state)
+            iterations += 1
+        self._predicted_end = predicted
+        return StepRecord(n, t_ns, start, contact, {
+            "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": fmu_s / iterations * 1e6,
+            "interface_residual": residual, "iterations": iterations,
+        })
+
+    def _save_state(self) -> object:
+        self.fmu.free_state(self._state)
+        return self.fmu.get_state()
+
+    def close(self) -> None:
+        if self._state is not None:
+            self.fmu.free_state(self._state)
+            self._state = None
+
+
+def _broyden(ku: np.ndarray, cv: np.ndarray, r: np.ndarray, start: np.ndarray, end: np.ndarray,
+             contact: ContactResult, rail_start: tuple[np.ndarray, np.ndarray], h: float,
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Secant correction of [K_u, K_v/h] so that the linear force hits the step-end force."""
+    du = (end[WS] - start[WS]).reshape(4, 4) - (contact.rail_offset - rail_start[0])
+    dv = ((end[v.N_DOF + 9: v.N_DOF + 25] - start[v.N_DOF + 9: v.N_DOF + 25]).reshape(4, 4)
+          - (contact.rail_rate - rail_start[1]))
+    x = np.concatenate([du, dv * h], axis=1)  # velocities scaled to displacement units
+    norm2 = np.einsum("wj,wj->w", x, x)[:, None, None]
+    safe = np.where(norm2 > 0, norm2, 1.0)
+    update = np.where(norm2 > 0, np.einsum("wi,wj->wij", r, x) / safe, 0.0)
+    return ku + update[:, :, :4], cv + update[:, :, 4:] / h

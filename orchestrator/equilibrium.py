@@ -1,0 +1,65 @@
+"""Static equilibrium of the vehicle standing on the track, so a run starts without a settling
+transient: solve K u − f_gravity − F_contact(u, 0) = 0 by Newton with the contact Jacobians."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from orchestrator.coupling import WS, ContactSource
+
+Z_DOFS = (0, 3, 6, 9, 13, 17, 21)  # translational z of every body
+
+
+class EquilibriumError(RuntimeError):
+    """Newton did not find the static equilibrium (e.g. the vehicle does not touch the rails)."""
+
+
+def gravity_force(M: np.ndarray, gravity_mps2: float) -> np.ndarray:
+    f = np.zeros(M.shape[0])
+    for i in Z_DOFS:
+        f[i] = -M[i, i] * gravity_mps2
+    return f
+
+
+def generalized_contact(result: object) -> np.ndarray:
+    """The contact force as a 25-vector (it acts on the wheelset DOFs only)."""
+    f = np.zeros(25)
+    f[WS] = result.generalized_force.ravel()  # type: ignore[attr-defined]
+    return f
+
+
+def contact_stiffness(result: object) -> np.ndarray:
+    """d(contact force)/du as a 25x25 matrix (block diagonal on the wheelsets)."""
+    J = np.zeros((25, 25))
+    for w in range(4):
+        i = 9 + 4 * w
+        J[i:i + 4, i:i + 4] = result.stiffness_jacobian[w]  # type: ignore[attr-defined]
+    return J
+
+
+def static_equilibrium(M: np.ndarray, K: np.ndarray, gravity_mps2: float, source: ContactSource,
+                       start_ns: int = 0, relative_tolerance: float = 1e-10, max_iterations: int = 60,
+                       initial_penetration_m: float = 1e-4) -> np.ndarray:
+    """Displacements (25,) at which the suspension, gravity and contact are in balance."""
+    f_g = gravity_force(M, gravity_mps2)
+    u = np.zeros(M.shape[0])
+    # start with every wheel pressed in a little, so the Hertz stiffness (∝ √δ) is not zero
+    u[[9, 13, 17, 21]] = -initial_penetration_m
+    zero = np.zeros((4, 4))
+    weight = float(np.abs(f_g).sum())
+    for _ in range(max_iterations):
+        result = source.contact(0, start_ns, start_ns, u[WS].reshape(4, 4), zero)
+        residual = K @ u - f_g - generalized_contact(result)
+        if np.abs(residual).max() <= relative_tolerance * weight:
+            return u
+        tangent = K - contact_stiffness(result)
+        try:
+            du = np.linalg.solve(tangent, -residual)
+        except np.linalg.LinAlgError:
+            raise EquilibriumError("the tangent stiffness is singular: a wheel is out of contact "
+                                   "and the vehicle is not held") from None
+        # limit the step so no wheel is pulled out of contact by an overshoot
+        scale = min(1.0, 5e-4 / max(np.abs(du).max(), 1e-30))
+        u += scale * du
+    raise EquilibriumError(f"no static equilibrium after {max_iterations} Newton iterations "
+                           f"(residual {np.abs(residual).max():.3g} N)")

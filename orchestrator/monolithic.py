@@ -1,0 +1,88 @@
+"""The monolithic reference: no FMU, no Zenoh — the ground truth that validates the co-simulation.
+
+Same matrices (read from the FMU), same contact functions (the `TrackModel`, called in-process),
+Newmark average acceleration at the FMU's internal step H/substeps, with Newton iterations on the
+full nonlinear contact at every step (the rail is where the track model says at every instant).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from orchestrator.coupling import WS, StepRecord
+from orchestrator.equilibrium import contact_stiffness, generalized_contact, gravity_force
+from orchestrator.newmark import BETA, GAMMA
+
+
+class NewtonError(RuntimeError):
+    """The Newton iteration of the reference did not converge."""
+
+
+def _damping_jacobian(result: object) -> np.ndarray:
+    J = np.zeros((25, 25))
+    for w in range(4):
+        i = 9 + 4 * w
+        J[i:i + 4, i:i + 4] = result.damping_jacobian[w]  # type: ignore[attr-defined]
+    return J
+
+
+class MonolithicReference:
+    def __init__(self, M: np.ndarray, C: np.ndarray, K: np.ndarray, gravity_mps2: float,
+                 track_model: object, step_ns: int, substeps: int, max_newton: int = 30,
+                 relative_tolerance: float = 1e-10) -> None:
+        self.M, self.C, self.K = M, C, K
+        self.f_g = gravity_force(M, gravity_mps2)
+        self.model = track_model
+        self.step_ns, self.substeps = step_ns, substeps
+        self.dt = step_ns * 1e-9 / substeps
+        self.a0 = 1.0 / (BETA * self.dt**2)
+        self.a1 = GAMMA / (BETA * self.dt)
+        self.a2 = 1.0 / (BETA * self.dt)
+        self.max_newton = max_newton
+        self.tol = relative_tolerance * float(np.abs(self.f_g).sum())
+        self.base_tangent = K + self.a0 * M + self.a1 * C
+        self.u = self.v = self.a = np.zeros(25)
+        self.evaluations = 0
+
+    def _contact(self, t_s: float, u: np.ndarray, v: np.ndarray) -> object:
+        self.evaluations += 1
+        return self.model.evaluate(0, t_s, t_s, u[WS].reshape(4, 4),  # type: ignore[attr-defined]
+                                   v[WS].reshape(4, 4))
+
+    def initialize(self, initial_displacement: np.ndarray, start_ns: int = 0) -> None:
+        self.u = initial_displacement.astype(float).copy()
+        self.v = np.zeros(25)
+        self.t_s = start_ns * 1e-9
+        result = self._contact(self.t_s, self.u, self.v)
+        self.a = np.linalg.solve(self.M, self.f_g + generalized_contact(result) - self.C @ self.v
+                                 - self.K @ self.u)
+        self._current = result
+
+    def _substep(self, t_next: float) -> None:
+        u_k, v_k, a_k = self.u, self.v, self.a
+        u = u_k + self.dt * v_k + 0.25 * self.dt**2 * a_k  # constant-acceleration predictor
+        for _ in range(self.max_newton):
+            a = self.a0 * (u - u_k) - self.a2 * v_k - a_k
+            vel = v_k + self.dt * ((1 - GAMMA) * a_k + GAMMA * a)
+            result = self._contact(t_next, u, vel)
+            residual = (self.M @ a + self.C @ vel + self.K @ u - self.f_g
+                        - generalized_contact(result))
+            if np.abs(residual).max() <= self.tol:
+                break
+            tangent = self.base_tangent - contact_stiffness(result) - self.a1 * _damping_jacobian(result)
+            u = u - scipy.linalg.solve(tangent, residual)
+        else:
+            raise NewtonError(f"Newton did not converge at t = {t_next:.6f} s "
+                              f"(residual {np.abs(residual).max():.3g} N)")
+        self.u, self.v, self.a, self._current = u, vel, a, result
+
+    def step(self, n: int) -> StepRecord:
+        t_ns = n * self.step_ns
+        outputs = np.concatenate([self.u, self.v, self.a])
+        record = StepRecord(n, t_ns, outputs, self._current, {
+            "exchange_rtt_us": 0.0, "fmu_step_us": 0.0, "interface_residual": 0.0,
+            "iterations": 1})
+        for k in range(1, self.substeps + 1):
+            self._substep(t_ns * 1e-9 + k * self.dt)
+        return record
