@@ -77,6 +77,32 @@ def build_parser() -> argparse.ArgumentParser:
                                      "(repeatable; default 1 2 2.5 3 7.5 10 18.234)")
     p.set_defaults(func=_cmd_modal)
 
+    p = sub.add_parser("run", help="one co-simulation of a scenario, recorded to MCAP",
+                       description="Run one scenario: the vehicle FMU (FMPy) against the track "
+                                   "service (in-process over Zenoh unless --connect), from static "
+                                   "equilibrium, every signal recorded to MCAP. Packaged "
+                                   "scenarios: " + ", ".join(_packaged()) + ".",
+                       epilog="examples:\n  railcosim run mode2-bounce\n"
+                              "  railcosim run default --set run.speed_kmh=80 --set "
+                              "run.coupling=explicit\n  railcosim run my.toml --out r.mcap --force\n"
+                              "  railcosim run default --connect tcp/10.0.0.2:7447",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="packaged scenario name or TOML file (default: the default scenario)")
+    p.add_argument("--out", type=Path, help="recording file (.mcap); default recordings/<name>.mcap")
+    p.add_argument("--force", action="store_true", help="overwrite an existing recording")
+    p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
+                   help="override a scenario value, VALUE parsed as TOML (repeatable), e.g. "
+                        "--set run.speed_kmh=30 --set 'vehicle.parameters.\"carbody.m\"=50000'")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="use a running track service reachable at this Zenoh endpoint")
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="Zenoh JSON5 configuration file for the orchestrator's session")
+    p.add_argument("--run-id", help="Zenoh run id (default: scenario name plus a random suffix)")
+    p.add_argument("--no-record", action="store_true", help="run without writing a recording")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_run)
+
     p = sub.add_parser("track-service", help="serve track irregularities and contact over Zenoh",
                        description="Serve the track irregularities and wheel-rail contact of one "
                                    "or many runs over Eclipse Zenoh (peer mode, multicast "
@@ -103,6 +129,24 @@ def _cmd_modal(args: argparse.Namespace) -> int:
     from orchestrator.modal_command import run_modal
 
     return run_modal(dict(args.param), args.wavelength or None, args.on_track, args.json)
+
+
+def _packaged() -> list[str]:
+    from orchestrator.scenario import packaged_scenarios
+
+    return packaged_scenarios()
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from orchestrator.run import RunOptions, execute, format_summary
+
+    options = RunOptions(scenario=args.scenario, overrides=args.overrides, out=args.out,
+                         force=args.force, connect=args.connect, zenoh_config=args.zenoh_config,
+                         run_id=args.run_id, progress=False if args.quiet else None,
+                         record=False if args.no_record else None)
+    result = execute(options)
+    print(format_summary(result))
+    return 0 if result.ok else 1
 
 
 def _cmd_track_service(args: argparse.Namespace) -> int:

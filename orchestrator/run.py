@@ -1,0 +1,299 @@
+"""`railcosim run`: one co-simulation of a scenario, recorded to MCAP."""
+
+from __future__ import annotations
+
+import contextlib
+import platform
+import sys
+import time
+import uuid
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from orchestrator.coupling import CoSimulation, InProcessContact
+from orchestrator.equilibrium import EquilibriumError, static_equilibrium
+from orchestrator.errors import CommandError
+from orchestrator.scenario import Scenario, ScenarioError, load_scenario
+from vehicle_fmu import variables as v
+from vehicle_fmu.runtime import VehicleFMU, VehicleFMUError
+
+BODIES = ("carbody", "bogie1", "bogie2", "wheelset1", "wheelset2", "wheelset3", "wheelset4")
+
+
+@dataclass
+class RunOptions:
+    scenario: str | None = None
+    overrides: Sequence[str] = ()
+    out: Path | None = None
+    force: bool = False
+    connect: Sequence[str] = ()
+    zenoh_config: Path | None = None
+    run_id: str | None = None
+    transport: str = "zenoh"  # "zenoh": over Zenoh (in-process service unless connect); "direct"
+    progress: bool | None = None  # None: when stderr is a terminal
+    record: bool | None = None  # None: as the scenario says
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    recording: Path | None
+    steps_done: int
+    steps_planned: int
+    status: str  # "completed", "interrupted", "service-timeout", "diverged", "failed"
+    message: str = ""
+    peaks: dict[str, dict[str, float]] = field(default_factory=dict)
+    contact_loss_s: float = 0.0
+    indices: dict[str, Any] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "completed"
+
+
+def wheelset_positions_m(parameters: dict[str, float]) -> list[float]:
+    """x of wheelsets 1..4 relative to the car body centre, from the FMU geometry parameters."""
+    from vehicle_fmu.variables import PHYSICAL_PARAMETERS
+
+    defaults = {p.name: p.default for p in PHYSICAL_PARAMETERS}
+    half_bogie = 0.5 * parameters.get("geometry.bogie_distance", defaults["geometry.bogie_distance"])
+    half_axle = 0.5 * parameters.get("geometry.axle_distance", defaults["geometry.axle_distance"])
+    return [half_bogie + half_axle, half_bogie - half_axle, -half_bogie + half_axle,
+            -half_bogie - half_axle]
+
+
+def versions(fmu_path: Path) -> dict[str, str]:
+    import fmpy
+    import mcap
+    import scipy
+
+    from vehicle_fmu.build import source_hash
+
+    out = {"railcosim": _package_version(), "python": platform.python_version(),
+           "platform": platform.platform(), "numpy": np.__version__, "scipy": scipy.__version__,
+           "fmpy": fmpy.__version__, "mcap": getattr(mcap, "__version__", "unknown"),
+           "vehicle_fmu": str(fmu_path), "vehicle_fmu_source_sha256": source_hash(3)}
+    with contextlib.suppress(Exception):
+        import zenoh
+
+        out["eclipse-zenoh"] = getattr(zenoh, "__version__", "unknown")
+    return out
+
+
+def _package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("railcosim")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def resolve_output(scenario: Scenario, options: RunOptions) -> Path:
+    out = options.out or (Path(scenario.data["output"]["path"]) if scenario.data["output"]["path"]
+                          else Path("recordings") / f"{scenario.name}.mcap")
+    if out.suffix != ".mcap":
+        raise CommandError(f"the recording must be a .mcap file, got {out}")
+    if out.exists() and not options.force:
+        raise CommandError(f"{out} exists; pass --force to overwrite it or --out to choose another file")
+    return out
+
+
+class _Progress:
+    """A one-line progress bar on stderr, redrawn at most 5 times a second."""
+
+    def __init__(self, total_steps: int, step_s: float, enabled: bool) -> None:
+        self.total, self.step_s, self.enabled = total_steps, step_s, enabled
+        self.t0 = self.last = time.perf_counter()
+
+    def update(self, done: int) -> None:
+        now = time.perf_counter()
+        if not self.enabled or (now - self.last < 0.2 and done < self.total):
+            return
+        self.last = now
+        frac = done / self.total
+        sim_s = done * self.step_s
+        rtf = sim_s / max(now - self.t0, 1e-9)
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r[{bar:<30}] {100 * frac:5.1f}%  {sim_s:7.2f} of "
+                         f"{self.total * self.step_s:.2f} s simulated  {rtf:6.1f}x real time")
+        if done >= self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+@contextlib.contextmanager
+def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[str, Any],
+                    run_id: str) -> Iterator[Any]:
+    """The track side: in-process model, an in-process service over Zenoh, or a remote one."""
+    from track_service.model import TrackModel
+
+    if scenario.coupling == "monolithic" or options.transport == "direct":
+        yield InProcessContact(TrackModel.from_config(track_config))
+        return
+    from track_service.client import TrackClient
+    from track_service.zenoh_config import build_config, open_session
+
+    timeout_s = scenario.run["service_timeout_s"]
+    if options.connect or options.zenoh_config:
+        config = build_config(listen=None, connect=list(options.connect) or None,
+                              config_file=options.zenoh_config)
+        with open_session(config) as session, TrackClient(session, run_id, timeout_s) as client:
+            client.wait_until_alive(timeout_s)
+            client.configure(track_config)
+            yield client
+        return
+    from track_service.service import TrackService
+
+    # one session shared by the service and the client: Zenoh delivers within it, no sockets
+    config = build_config(listen=[], connect=[])
+    with (open_session(config) as session, TrackService(session, [run_id]),
+          TrackClient(session, run_id, timeout_s) as client):
+        client.wait_until_alive(timeout_s)
+        client.configure(track_config)
+        yield client
+
+
+def _summary_peaks(peak: np.ndarray) -> dict[str, dict[str, float]]:
+    out: dict[str, dict[str, float]] = {}
+    for i, name in enumerate(v.DOF_NAMES):
+        body, dof = name.split(".")
+        out.setdefault(body, {})[dof] = float(peak[i])
+    return out
+
+
+def execute(options: RunOptions) -> RunResult:
+    """Run a scenario; errors before the first step raise CommandError and write nothing."""
+    from orchestrator.interface_check import InterfaceError, require_vehicle_interface
+    from orchestrator.monolithic import MonolithicReference
+    from orchestrator.recording import Recorder
+    from track_service.client import TrackServiceError, TrackServiceTimeout
+    from vehicle_fmu.build import build_fmu
+    from vehicle_fmu.modal import modal_analysis
+
+    try:
+        scenario = load_scenario(options.scenario, options.overrides)
+    except ScenarioError as exc:
+        raise CommandError(f"scenario: {exc}") from None
+    record = scenario.data["output"]["record"] if options.record is None else options.record
+    out = resolve_output(scenario, options) if record else None
+    if scenario.vehicle_fmu:
+        try:
+            require_vehicle_interface(scenario.vehicle_fmu)
+        except InterfaceError as exc:
+            raise CommandError(str(exc)) from None
+        fmu_path = Path(scenario.vehicle_fmu)
+    else:
+        fmu_path = build_fmu(3)
+    params = scenario.vehicle_parameters
+    run_id = options.run_id or f"{scenario.name}-{uuid.uuid4().hex[:8]}"
+    step_ns, n_steps = scenario.step_ns, scenario.n_steps
+    track_config = scenario.track_config(wheelset_positions_m(params))
+    progress = _Progress(n_steps, step_ns * 1e-9,
+                         sys.stderr.isatty() if options.progress is None else options.progress)
+    started = time.perf_counter()
+
+    with VehicleFMU(fmu_path, instance_name=run_id) as fmu:
+        try:
+            fmu.set_parameters({**params, v.SUBSTEPS_NAME: scenario.run["substeps"]})
+            M, C, K = fmu.matrices()
+            gravity = float(fmu.get_float64(["gravity"])[0])
+        except VehicleFMUError as exc:
+            raise CommandError(f"vehicle FMU: {exc}") from None
+        modal = modal_analysis(M, C, K).to_json()
+        with _contact_source(scenario, options, track_config, run_id) as source:
+            try:
+                u0 = static_equilibrium(M, K, gravity, source)
+            except (EquilibriumError, TrackServiceError) as exc:
+                raise CommandError(f"static equilibrium: {exc}") from None
+            if scenario.coupling == "monolithic":
+                sim: Any = MonolithicReference(M, C, K, gravity, source.model, step_ns,
+                                               scenario.run["substeps"])
+            else:
+                sim = CoSimulation(fmu, source, scenario.coupling, step_ns,
+                                   scenario.run["iterations_max"], scenario.run["tolerance_N"])
+            sim.initialize(u0)
+            recorder = Recorder(out, scenario=scenario.data, modal=modal,
+                                versions=versions(fmu_path),
+                                wheelset_x_m=wheelset_positions_m(params)) if out else None
+            result = RunResult(scenario, out, 0, n_steps, "completed")
+            peak = np.zeros(v.N_DOF)
+            loss_steps = 0
+            try:
+                for n in range(n_steps):
+                    rec = sim.step(n)
+                    peak = np.maximum(peak, np.abs(rec.outputs[: v.N_DOF] - u0))
+                    loss_steps += int(not np.all(rec.contact.in_contact))
+                    if recorder is not None:
+                        position_m = (scenario.run["start_position_m"]
+                                      + scenario.speed_mps * rec.time_ns * 1e-9)
+                        recorder.record_step(rec.step, rec.time_ns, rec.outputs, rec.contact,
+                                             rec.cosim, track_position_m=position_m)
+                    result.steps_done = n + 1
+                    progress.update(n + 1)
+            except KeyboardInterrupt:
+                result.status, result.message = "interrupted", "interrupted by the user (Ctrl-C)"
+            except TrackServiceTimeout as exc:
+                result.status, result.message = "service-timeout", str(exc)
+            except TrackServiceError as exc:
+                result.status, result.message = "failed", f"track service: {exc}"
+            except VehicleFMUError as exc:
+                result.status, result.message = "diverged", f"vehicle FMU: {exc}"
+            finally:
+                if hasattr(sim, "close"):
+                    sim.close()
+                result.wall_s = time.perf_counter() - started
+                result.peaks = _summary_peaks(peak)
+                result.contact_loss_s = loss_steps * step_ns * 1e-9
+                if recorder is not None:
+                    result.indices = _indices_summary(recorder)
+                    recorder.close(summary=summary_dict(result))
+    return result
+
+
+def _indices_summary(recorder: Any) -> dict[str, Any]:
+    summary = getattr(recorder, "indices_summary", None)
+    return summary() if callable(summary) else {}
+
+
+def summary_dict(result: RunResult) -> dict[str, Any]:
+    return {"status": result.status, "message": result.message, "steps_done": result.steps_done,
+            "steps_planned": result.steps_planned, "wall_s": result.wall_s,
+            "peaks_from_equilibrium": result.peaks, "contact_loss_s": result.contact_loss_s,
+            "indices": result.indices}
+
+
+def format_summary(result: RunResult) -> str:
+    s = result.scenario
+    sim_s = result.steps_done * s.step_ns * 1e-9
+    lines = [f"{s.name}: {s.run['speed_kmh']:g} km/h over {s.run['track_length_m']:g} m, "
+             f"coupling {s.coupling}, H = {s.run['communication_step_s'] * 1e3:g} ms "
+             f"x {s.run['substeps']} substeps",
+             f"{result.status}: {result.steps_done} of {result.steps_planned} steps "
+             f"({sim_s:.3f} s simulated) in {result.wall_s:.2f} s wall "
+             f"({sim_s / max(result.wall_s, 1e-9):.1f}x real time)"]
+    if result.message:
+        lines.append(result.message)
+    lines.append("peak response from static equilibrium:")
+    for body in BODIES:
+        dofs = result.peaks.get(body, {})
+        parts = []
+        for dof, value in dofs.items():
+            unit, scale = ("mrad", 1e3) if dof in ("roll", "pitch", "yaw") else ("mm", 1e3)
+            parts.append(f"{dof} {value * scale:.3f} {unit}")
+        lines.append(f"  {body:<10} " + ", ".join(parts))
+    lines.append(f"contact loss: {result.contact_loss_s:.3f} s (any wheel)")
+    for key, value in result.indices.items():
+        lines.append(f"  {key}: {value}")
+    if result.recording is not None:
+        lines.append(f"recording: {result.recording}")
+    return "\n".join(lines)
