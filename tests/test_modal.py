@@ -144,3 +144,34 @@ def test_modal_bad_parameter_is_a_clear_error() -> None:
                            "secondary.k=-5"], capture_output=True, text=True)
     assert proc.returncode == 2
     assert "'secondary.k'" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_on_track_contact_removes_rigid_modes_and_sets_wheelset_bounce() -> None:
+    from orchestrator.modal_command import on_track_stiffness, static_wheel_load_N
+    from track_service.hertz import linearised_normal_stiffness
+    from track_service.parameters import ContactParameters
+
+    M, C, K = fmu_matrices()
+    K_track, info = on_track_stiffness(M, K, 9.81)
+    track = modal_analysis(M, C, K_track)
+    assert track.rigid_body_modes == 0
+    # the static load is an eighth of the vehicle's weight on each wheel
+    assert static_wheel_load_N(M, 9.81) == pytest.approx((49120 + 2 * 11000 + 4 * 1500) * 9.81 / 8)
+    k_hertz = linearised_normal_stiffness(info["static_wheel_load_N"], ContactParameters())
+    # wheelset bounce: two Hertz springs and two primary springs against the wheelset mass
+    bounce = next(m for m in track.modes if m.dominant_dofs[0].endswith(".z")
+                  and m.dominant_dofs[0].startswith("wheelset"))
+    assert bounce.omega_n == pytest.approx(math.sqrt((2 * k_hertz + 2 * 1637275) / 1500), rel=2e-3)
+    # car body bounce: secondary and primary stages in series under the car body (bogies light)
+    series = 1 / (1 / (4 * 875655) + 1 / (8 * 1637275))
+    body = track.modes[0]
+    assert body.dominant_dofs == ["carbody.z"]
+    assert body.omega_n == pytest.approx(math.sqrt(series / 49120), rel=0.02)
+
+
+def test_modal_on_track_json_reports_both_analyses() -> None:
+    out = subprocess.run([sys.executable, "-m", "orchestrator", "modal", "--json", "--on-track"],
+                         capture_output=True, text=True, check=True).stdout
+    data = json.loads(out)
+    assert data["rigid_body_modes"] == 5 and data["on_track"]["rigid_body_modes"] == 0
+    assert data["on_track"]["hertz_stiffness_N_per_m"] == pytest.approx(1.416e9, rel=0.01)
