@@ -121,9 +121,9 @@ def test_irregularity_round_trip() -> None:
     assert msg.header.step == 3 and msg.irregularity_m.tobytes() == irr.tobytes()
 
 
-def test_ns_to_s_is_the_correctly_rounded_quotient() -> None:
-    assert p.ns_to_s(1_000_000) == 0.001
-    assert p.ns_to_s(3) == 3 / 1e9
+def test_ns_to_s_is_the_orchestrators_conversion() -> None:
+    assert p.ns_to_s(1_000_000) == 1_000_000 * 1e-9
+    assert p.ns_to_s(3) == 3 * 1e-9
 
 
 # ---------------------------------------------------------------- rejection
@@ -207,12 +207,16 @@ def test_in_contact_must_be_zero_or_one() -> None:
         p.decode_contact_reply(patch_f64(data, offset, 0.5), RUN)
 
 
-def test_time_must_advance_within_a_step() -> None:
-    data = patch_header(contact_request(np.random.default_rng(0)), end=3_000_000)
-    with pytest.raises(p.BadValueError, match="is not after"):
+def test_step_end_may_not_precede_its_start() -> None:
+    data = patch_header(contact_request(np.random.default_rng(0)), end=2_999_999)
+    with pytest.raises(p.BadValueError, match="is before"):
         p.decode_contact_request(data, RUN)
-    with pytest.raises(p.BadValueError, match="is not after"):
-        p.ContactRequestEncoder(RUN).encode(0, 5, 5, 1, np.zeros((4, 4)), np.zeros((4, 4)))
+    with pytest.raises(p.BadValueError, match="is before"):
+        p.ContactRequestEncoder(RUN).encode(0, 5, 4, 1, np.zeros((4, 4)), np.zeros((4, 4)))
+    # H = 0 is allowed: the initial query asks for the rail at t_0 itself
+    zeros = np.zeros((4, 4))
+    zero = bytes(p.ContactRequestEncoder(RUN).encode(0, 5, 5, 1, zeros, zeros))
+    assert p.decode_contact_request(zero, RUN).header.end_time_ns == 5
 
 
 def test_out_of_range_header_values() -> None:

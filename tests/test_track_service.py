@@ -171,6 +171,22 @@ def test_in_process_matches_direct_evaluate_bitwise(session: zenoh.Session) -> N
     sub.undeclare()
 
 
+def test_the_orchestrators_call_sequence_is_served(session: zenoh.Session) -> None:
+    """Initial query with H = 0, step 0, then iterative look-aheads of step n+1, repeated."""
+    model = real_model()
+    config = model_config()
+    direct = model.TrackModel.from_config(config)
+    calls = [(0, 0, 0), (0, 0, H_NS)]
+    for n in range(1, 6):
+        calls += [(n, n * H_NS, (n + 1) * H_NS)] * 3
+    with TrackService(session, ["seq-run"]), TrackClient(session, "seq-run", TIMEOUT_S) as client:
+        client.wait_until_alive(TIMEOUT_S)
+        client.configure(config)
+        for (step, t0, t1), (disp, vel) in zip(calls, states(len(calls), seed=4), strict=True):
+            got = client.contact(step, t0, t1, disp, vel)
+            assert_bitwise_equal(got, direct.evaluate(step, p.ns_to_s(t0), p.ns_to_s(t1), disp, vel))
+
+
 def test_second_run_is_never_answered_with_the_first_runs_data(session: zenoh.Session) -> None:
     model = real_model()
     configs = {"run-a": model_config(8.33, 0.01), "run-b": model_config(20.0, 0.004)}
@@ -252,10 +268,10 @@ def test_each_bad_message_gets_its_error_and_the_service_keeps_serving(
         (b"x", p.ErrorCode.BAD_SIZE, "shorter than the 48-B header"),
         (bytes(nan_state), p.ErrorCode.NON_FINITE, "'displacement'"),
         (patch(good, digest=p.run_digest("run-y")), p.ErrorCode.RUN_MISMATCH, "not run 'run-x'"),
-        (patch(good, end=H_NS), p.ErrorCode.BAD_VALUE, "is not after"),
+        (patch(good, end=H_NS - 1), p.ErrorCode.BAD_VALUE, "is before"),
         (peer.request(3), p.ErrorCode.OUT_OF_ORDER, "expected 1 (or 0 again)"),
         (peer.request(1, time=5 * H_NS, end=6 * H_NS), p.ErrorCode.OUT_OF_ORDER, "ended at"),
-        (peer.request(0, end=3 * H_NS), p.ErrorCode.OUT_OF_ORDER, "repeat of step 0"),
+        (peer.request(0, time=H_NS // 2), p.ErrorCode.OUT_OF_ORDER, "repeat of step 0 at"),
     ]
     for payload, code, text in cases:
         err = peer.error(payload)

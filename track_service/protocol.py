@@ -163,8 +163,8 @@ def run_digest(run_id: str) -> int:
 
 
 def ns_to_s(time_ns: int) -> float:
-    """The one ns -> s conversion (correctly rounded), so direct and remote calls agree bitwise."""
-    return time_ns / 1e9
+    """The one ns -> s conversion, the orchestrator's (`ns * 1e-9`), so direct == remote bitwise."""
+    return time_ns * 1e-9
 
 
 def _pack_header(
@@ -232,9 +232,10 @@ def check_run(header: Header, run_id: str) -> None:
 
 
 def _check_times(header: Header) -> None:
-    if header.end_time_ns <= header.time_ns:
+    # end == time is allowed: the initial query asks for the rail at t_0 itself (H = 0).
+    if header.end_time_ns < header.time_ns:
         raise BadValueError(
-            f"{header.kind.name}: end_time_ns {header.end_time_ns} is not after time_ns {header.time_ns}"
+            f"{header.kind.name}: end_time_ns {header.end_time_ns} is before time_ns {header.time_ns}"
         )
 
 
@@ -362,8 +363,8 @@ class ContactRequestEncoder:
         for name, arr in (("displacement", displacement), ("velocity", velocity)):
             if np.shape(arr) != (4, 4):
                 raise BadSizeError(f"{name} has shape {np.shape(arr)}, expected (4, 4)")
-        if end_time_ns <= time_ns:
-            raise BadValueError(f"end_time_ns {end_time_ns} is not after time_ns {time_ns}")
+        if end_time_ns < time_ns:
+            raise BadValueError(f"end_time_ns {end_time_ns} is before time_ns {time_ns}")
         self._disp[...] = displacement
         self._vel[...] = velocity
         _check_finite(self._values, _REQUEST_SLICES, "contact request")

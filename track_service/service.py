@@ -73,10 +73,10 @@ class _Run:
         if self.last_step is None:
             return None if h.step == 0 else f"first step after configure must be 0, got {h.step}"
         if h.step == self.last_step:  # iterative coupling re-asks step n with a new state
-            if (h.time_ns, h.end_time_ns) != (self.last_time_ns, self.last_end_time_ns):
+            if h.time_ns != self.last_time_ns:
                 return (
-                    f"repeat of step {h.step} with time {h.time_ns}..{h.end_time_ns} ns, "
-                    f"but it was answered for {self.last_time_ns}..{self.last_end_time_ns} ns"
+                    f"repeat of step {h.step} at time {h.time_ns} ns, "
+                    f"but step {h.step} was answered at {self.last_time_ns} ns"
                 )
             return None
         if h.step == self.last_step + 1:
