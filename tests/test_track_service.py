@@ -239,6 +239,24 @@ def test_service_for_listed_runs_ignores_others(session: zenoh.Session) -> None:
             mine.contact(0, 0, H_NS, np.zeros((4, 4)), np.zeros((4, 4)))
 
 
+def test_finished_runs_are_forgotten_when_another_run_is_configured(
+    session: zenoh.Session, fake_service: TrackService
+) -> None:
+    zeros = np.zeros((4, 4))
+    with TrackClient(session, "live-run", TIMEOUT_S) as live:
+        live.wait_until_alive(TIMEOUT_S)
+        live.configure({"gain": 1.0})
+        with TrackClient(session, "old-run", TIMEOUT_S) as old:
+            old.configure({"gain": 1.0})
+            old.contact(0, 0, H_NS, zeros, zeros)
+            assert fake_service.configured_runs == ["live-run", "old-run"]
+        with TrackClient(session, "new-run", TIMEOUT_S) as new:  # old-run's client is gone
+            new.configure({"gain": 1.0})
+            assert fake_service.configured_runs == ["live-run", "new-run"]
+            live.contact(0, 0, H_NS, zeros, zeros)  # a run still listened to is kept
+            new.contact(0, 0, H_NS, zeros, zeros)
+
+
 # ---------------------------------------------------------------- bad messages
 
 

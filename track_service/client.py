@@ -14,6 +14,7 @@ import zenoh
 from track_service import keys
 from track_service import protocol as p
 from track_service.result import ContactResult
+from track_service.zenoh_config import has_matching
 
 CONGESTION = zenoh.CongestionControl.BLOCK
 _SEQ_MAX = 0xFFFFFFFF
@@ -22,9 +23,7 @@ _SEQ_MAX = 0xFFFFFFFF
 class TrackServiceError(RuntimeError):
     """The track service refused a request (error reply) or answered something unusable."""
 
-    def __init__(
-        self, message: str, code: p.ErrorCode | None = None, step: int | None = None
-    ) -> None:
+    def __init__(self, message: str, code: p.ErrorCode | None = None, step: int | None = None) -> None:
         super().__init__(message)
         self.code = code
         self.step = step
@@ -88,11 +87,9 @@ class TrackClient:
             remaining = deadline - time.monotonic()
             alive = any(
                 r.ok is not None
-                for r in liveliness.get(
-                    keys.alive_key(self.run_id), timeout=max(0.05, min(remaining, 1.0))
-                )
+                for r in liveliness.get(keys.alive_key(self.run_id), timeout=max(0.05, min(remaining, 1.0)))
             )
-            if alive and self._pub.matching_status:  # token seen; its subscriber known too
+            if alive and has_matching(self._pub):  # token seen; its subscriber known too
                 return
             if time.monotonic() >= deadline:
                 raise TrackServiceTimeout(
@@ -125,8 +122,7 @@ class TrackClient:
             )
         if len(replies) > 1:
             raise TrackServiceError(
-                f"{len(replies)} track services answered for run {self.run_id!r}; "
-                "exactly one may serve a run"
+                f"{len(replies)} track services answered for run {self.run_id!r}; exactly one may serve a run"
             )
         reply = replies[0]
         if reply.ok is not None:
@@ -197,9 +193,7 @@ class TrackClient:
                 self._reply = data
                 self._replied.set()
 
-    def _decode_contact_reply(
-        self, data: bytes, step: int, time_ns: int, end_time_ns: int
-    ) -> ContactResult:
+    def _decode_contact_reply(self, data: bytes, step: int, time_ns: int, end_time_ns: int) -> ContactResult:
         try:
             header = p.decode_header(data, p.Kind.CONTACT_REPLY, p.Kind.ERROR_REPLY)
             if header.kind is p.Kind.ERROR_REPLY:

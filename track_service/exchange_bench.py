@@ -25,7 +25,7 @@ from track_service import protocol as p
 from track_service.client import TrackClient
 from track_service.result import ARRAY_FIELDS, ContactResult
 from track_service.service import TrackService
-from track_service.zenoh_config import build_config, open_session
+from track_service.zenoh_config import build_config, has_matching, open_session
 
 REQUEST = bytes(p.HEADER_SIZE + p.FIXED_BODY_SIZE[p.Kind.CONTACT_REQUEST])
 REPLY = bytes(p.HEADER_SIZE + p.FIXED_BODY_SIZE[p.Kind.CONTACT_REPLY])
@@ -93,7 +93,7 @@ def _pub_sub(session: zenoh.Session, n: int) -> list[float]:
     sub = session.declare_subscriber("bench/reply", lambda s: (s.payload.to_bytes(), replied.set()))
     pub = session.declare_publisher("bench/request", congestion_control=BLOCK, express=True)
     deadline = time.monotonic() + 5
-    while not pub.matching_status and time.monotonic() < deadline:
+    while not has_matching(pub) and time.monotonic() < deadline:
         time.sleep(0.01)
     time.sleep(0.2)  # let the far side learn of our reply subscriber
     out = []

@@ -26,6 +26,7 @@ import zenoh
 from track_service import keys
 from track_service import protocol as p
 from track_service.result import ContactResult
+from track_service.zenoh_config import has_matching
 
 log = logging.getLogger(__name__)
 
@@ -124,7 +125,9 @@ class TrackService:
         self._runs: dict[str, _Run] = {}
         self._lock = threading.Lock()
         self._closed = False
-        self.patterns = [keys.ANY_RUN] if run_ids is None else [keys.validate_run_id(r) for r in run_ids]
+        self.patterns = (
+            [keys.ANY_RUN] if run_ids is None else list(dict.fromkeys(map(keys.validate_run_id, run_ids)))
+        )
         self._declared: list[Any] = []
         try:
             # Subscriber and queryable first, token last: a client that sees the token can send.
@@ -159,9 +162,13 @@ class TrackService:
         with self._lock:
             runs, self._runs = list(self._runs.values()), {}
         for run in runs:
-            with run.lock:  # let a request being answered finish first
-                run.reply_pub.undeclare()
-                run.irregularity_pub.undeclare()
+            self._forget(run)
+
+    @staticmethod
+    def _forget(run: _Run) -> None:
+        with run.lock:  # let a request being answered finish first
+            run.reply_pub.undeclare()
+            run.irregularity_pub.undeclare()
 
     def __enter__(self) -> TrackService:
         return self
@@ -209,7 +216,20 @@ class TrackService:
             query.reply(key, p.encode_configure_reply(run_id, info))
 
     def _install(self, run_id: str, model: ContactModel) -> _Run | None:
-        """Configure a run; configuring it again replaces its model and restarts at step 0."""
+        """Configure a run; configuring it again replaces its model and restarts at step 0.
+
+        Runs nobody listens to any more (their orchestrator closed its client) are forgotten
+        here, so a long-lived service for any run id does not grow with every run it served.
+        """
+        with self._lock:
+            if self._closed:
+                return None
+            finished = [
+                rid for rid, r in self._runs.items() if rid != run_id and not has_matching(r.reply_pub)
+            ]
+            stale = [self._runs.pop(rid) for rid in finished]
+        for old in stale:
+            self._forget(old)
         with self._lock:
             if self._closed:
                 return None
@@ -238,7 +258,7 @@ class TrackService:
         # The client subscribes to replies before configuring; make sure this side has learnt
         # of it, so the reply to step 0 is not published to nobody (the slow-joiner problem).
         deadline = time.monotonic() + self._match_timeout_s
-        while not run.reply_pub.matching_status:
+        while not has_matching(run.reply_pub):
             if time.monotonic() > deadline or self._closed:
                 return False
             time.sleep(0.001)
@@ -295,7 +315,7 @@ class TrackService:
             run.last_step, run.last_time_ns, run.last_end_time_ns = (
                 h.step, h.time_ns, h.end_time_ns,
             )  # fmt: skip
-            if run.irregularity_pub.matching_status:  # spare the encoding when nobody listens
+            if has_matching(run.irregularity_pub):  # spare the encoding when nobody listens
                 run.irregularity_pub.put(
                     run.irregularity_encoder.encode(h.step, h.time_ns, h.end_time_ns, result.irregularity_m)
                 )

@@ -11,6 +11,7 @@ import json
 import threading
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -87,10 +88,15 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
-def config_from_args(
-    args: argparse.Namespace, *, default_listen: Sequence[str] = ()
-) -> zenoh.Config:
+def config_from_args(args: argparse.Namespace, *, default_listen: Sequence[str] = ()) -> zenoh.Config:
     return build_config(args.listen, args.connect, args.config, default_listen=default_listen)
+
+
+def has_matching(entity: zenoh.Publisher) -> bool:
+    """Whether a publisher has matching subscribers. In 1.10.2, `matching_status` returns a
+    `MatchingStatus` object (always truthy), not the bool its stub promises."""
+    status: Any = entity.matching_status
+    return bool(getattr(status, "matching", status))
 
 
 def open_session(config: zenoh.Config | None = None) -> zenoh.Session:
