@@ -1,0 +1,181 @@
+"""TrackModel: irregularities + contact for one run — what the track service evaluates each step.
+
+The track position of wheelset j at time t is x_j(t) = start_position_m + speed_mps·t +
+wheelset_x_m[j] (the vehicle's centre is at start_position_m at t = 0; wheelset 1 leads).
+`evaluate` returns the contact at time_s for the wheelset state given and the rail offsets and
+rates at end_time_s (the end of the communication step), as a ContactResult.
+Conventions (signs, rail offsets, Jacobians): contact.py.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from track_service import validation as v
+from track_service.contact import ContactModel, WheelsetContact, rail_map, rail_motion
+from track_service.irregularities import Irregularity, from_config
+from track_service.parameters import ContactParameters
+from track_service.result import ContactResult
+
+DEFAULT_WHEELSET_X_M = (8.8, 6.2, -6.2, -8.8)  # DESIGN.md: bogie centres ±7.5 m, axles ±1.3 m
+GRAVITY_MPS2 = 9.81
+
+# The paper's masses (DESIGN.md, Table 1).
+CARBODY_MASS_KG = 49120.0
+BOGIE_MASS_KG = 11000.0
+WHEELSET_MASS_KG = 1500.0
+
+
+def static_wheel_load_N(
+    carbody_mass_kg: float = CARBODY_MASS_KG,
+    bogie_mass_kg: float = BOGIE_MASS_KG,
+    wheelset_mass_kg: float = WHEELSET_MASS_KG,
+    gravity_mps2: float = GRAVITY_MPS2,
+) -> float:
+    """Vertical load of one of the 8 wheels of the symmetric vehicle at rest: (m_c + 2 m_b + 4 m_w) g / 8
+    (94.57 kN with the paper's masses)."""
+    return (carbody_mass_kg + 2.0 * bogie_mass_kg + 4.0 * wheelset_mass_kg) * gravity_mps2 / 8.0
+
+
+class TrackModel:
+    """One run's track: irregularity model, contact parameters, speed and wheelset positions."""
+
+    def __init__(
+        self,
+        irregularity: Irregularity,
+        contact: ContactParameters,
+        speed_mps: float,
+        wheelset_x_m: Sequence[float] = DEFAULT_WHEELSET_X_M,
+        start_position_m: float = 0.0,
+    ) -> None:
+        self.irregularity = irregularity
+        self.contact = contact
+        self.speed_mps = v.number(speed_mps, "speed_mps", ge=0.0)
+        offsets = np.asarray(wheelset_x_m, dtype=float)
+        if offsets.shape != (4,) or not np.all(np.isfinite(offsets)):
+            raise ValueError(f"wheelset_x_m must be 4 finite numbers, got {wheelset_x_m!r}")
+        self.wheelset_x_m = offsets
+        self.start_position_m = v.number(start_position_m, "start_position_m")
+        self.contact_model = ContactModel(contact)
+        self._x_both = np.concatenate([offsets, offsets]) + self.start_position_m
+        self._rail_map = rail_map(contact, self.speed_mps)
+
+    @classmethod
+    def from_config(cls, mapping: Mapping[str, Any]) -> TrackModel:
+        """Build from {"speed_mps", "wheelset_x_m"?, "start_position_m"?, "track"?: {…}, "contact"?: {…}};
+        every error names the key (``speed_mps``, ``track.vertical.wavelength_m``, ``contact.conicity``…)."""
+        v.table(mapping, "", ("speed_mps", "wheelset_x_m", "start_position_m", "track", "contact"),
+                ("speed_mps",))
+        speed = v.number(mapping["speed_mps"], "speed_mps", ge=0.0)
+        wheelset_x = mapping.get("wheelset_x_m", DEFAULT_WHEELSET_X_M)
+        if not isinstance(wheelset_x, list | tuple) or len(wheelset_x) != 4:
+            raise ValueError(f"wheelset_x_m must be a list of 4 numbers, got {wheelset_x!r}")
+        wheelset_x = [v.number(x, f"wheelset_x_m[{i}]") for i, x in enumerate(wheelset_x)]
+        start = v.number(mapping.get("start_position_m", 0.0), "start_position_m")
+        contact = ContactParameters.from_mapping(mapping.get("contact"), "contact")
+        irregularity = from_config(mapping.get("track"), contact, "track")
+        return cls(irregularity, contact, speed, wheelset_x, start)
+
+    # ------------------------------------------------------------ track
+
+    def track_position_m(self, time_s: float) -> np.ndarray:
+        """x of the four wheelsets at `time_s` (4,)."""
+        return self.start_position_m + self.speed_mps * time_s + self.wheelset_x_m
+
+    def rail_motion(self, time_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Rail offsets (4, 4) for each wheelset's (z, y, roll, yaw) and their time rates (4, 4)."""
+        geometry = self.irregularity.evaluate(self.track_position_m(time_s))
+        return rail_motion(geometry, self.contact, self.speed_mps)
+
+    # ------------------------------------------------------------ contact
+
+    def evaluate(
+        self,
+        step: int,
+        time_s: float,
+        end_time_s: float,
+        displacement: np.ndarray,
+        velocity: np.ndarray,
+    ) -> ContactResult:
+        """Contact at `time_s` for wheelset displacements/velocities (4, 4) in DOF order
+        (z, y, roll, yaw); rail offsets and rates at `end_time_s`."""
+        q = np.asarray(displacement, dtype=float)
+        qd = np.asarray(velocity, dtype=float)
+        if q.shape != (4, 4) or qd.shape != (4, 4):
+            raise ValueError(f"displacement and velocity must be (4, 4), got {q.shape}, {qd.shape}")
+        # One irregularity call for both times: positions at time_s, then at end_time_s.
+        x = self._x_both.copy()
+        x[:4] += self.speed_mps * time_s
+        x[4:] += self.speed_mps * end_time_s
+        data = self.irregularity.evaluate(x).data
+        rail = data.reshape(12, 8).T @ self._rail_map  # rows: wheelsets at both times
+        c = self.contact_model.evaluate(q - rail[:4, :4], qd - rail[:4, 4:], qd[:, 3], self.speed_mps)
+        return _result(step, time_s, end_time_s, c, data[0, :, :, :4].transpose(2, 1, 0),
+                       rail[4:, :4], rail[4:, 4:])
+
+    def evaluate_relative(self, relative_displacement: np.ndarray, relative_velocity: np.ndarray,
+                          yaw_rate_radps: np.ndarray | None = None) -> WheelsetContact:
+        """Contact for states given relative to the rail (yaw rate: absolute, default the relative
+        one, i.e. a straight track)."""
+        dv = np.asarray(relative_velocity, dtype=float)
+        yaw_rate = dv[:, 3] if yaw_rate_radps is None else yaw_rate_radps
+        return self.contact_model.evaluate(relative_displacement, dv, yaw_rate, self.speed_mps)
+
+    # ------------------------------------------------------------ statics
+
+    def static_relative_displacement(self, wheel_load_N: float | None = None) -> np.ndarray:
+        """(4, 4) wheelset displacements relative to the rail at which each wheel carries the
+        vertical load `wheel_load_N` (default: the paper's vehicle, `static_wheel_load_N()`),
+        on tangent track at rest: z = −δ/cosγ0 with N cosγ0 = load (the normal leans by γ0)."""
+        if wheel_load_N is None:
+            load = static_wheel_load_N()
+        else:
+            load = v.number(wheel_load_N, "wheel_load_N", ge=0.0)
+        m = self.contact_model
+        approach = m.approach_for_normal_force(load / m.cos_gamma)
+        out = np.zeros((4, 4))
+        out[:, 0] = -approach / m.cos_gamma
+        return out
+
+
+def on_track_stiffness(
+    params: ContactParameters | None = None,
+    wheel_load_N: float | None = None,
+    speed_mps: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Linearised contact of one wheelset at its static pose on tangent track: (K, C), 4×4 in
+    (z, y, roll, yaw), as positive stiffness/damping to add to the vehicle's (K = −∂Q/∂q,
+    C = −∂Q/∂q̇). At speed 0 only the normal contact (with its gravitational stiffness)."""
+    model = TrackModel(from_config(None), params or ContactParameters(), speed_mps)
+    dq = model.static_relative_displacement(wheel_load_N)
+    c = model.evaluate_relative(dq, np.zeros((4, 4)))
+    return -c.stiffness_jacobian[0], -c.damping_jacobian[0]
+
+
+def _result(step: int, time_s: float, end_time_s: float, c: WheelsetContact, irregularity: np.ndarray,
+            rail_offset: np.ndarray, rail_rate: np.ndarray) -> ContactResult:
+    return ContactResult(
+        step=int(step),
+        time_s=float(time_s),
+        end_time_s=float(end_time_s),
+        normal_force_N=c.normal_force_N,
+        longitudinal_force_N=c.longitudinal_force_N,
+        lateral_force_N=c.lateral_force_N,
+        spin_moment_Nm=c.spin_moment_Nm,
+        creepage_longitudinal=c.creepage_longitudinal,
+        creepage_lateral=c.creepage_lateral,
+        creepage_spin_per_m=c.creepage_spin_per_m,
+        semi_axis_a_m=c.semi_axis_a_m,
+        semi_axis_b_m=c.semi_axis_b_m,
+        saturation=c.saturation,
+        in_contact=c.in_contact,
+        generalized_force=c.generalized_force,
+        stiffness_jacobian=c.stiffness_jacobian,
+        damping_jacobian=c.damping_jacobian,
+        irregularity_m=np.ascontiguousarray(irregularity),
+        rail_offset=rail_offset,
+        rail_rate=rail_rate,
+    )
