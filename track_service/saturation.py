@@ -70,8 +70,8 @@ def saturate(
     fx = np.asarray(longitudinal_lin_N, dtype=float)
     fy = np.asarray(lateral_lin_N, dtype=float)
     mz = np.asarray(spin_moment_lin_Nm, dtype=float)
-    limit = np.maximum(friction_coefficient * np.asarray(normal_force_N, dtype=float), _TINY_FORCE_N)
+    limit = friction_coefficient * np.asarray(normal_force_N, dtype=float)
     with np.errstate(over="ignore"):
-        u = np.hypot(fx, fy) / limit
-    eps = factor(u)
+        u = np.hypot(fx, fy) / np.maximum(limit, _TINY_FORCE_N)
+    eps = np.where(limit > 0.0, factor(u), 0.0)
     return SaturatedCreep(eps * fx, eps * fy, eps * mz, eps, utilisation(u), u)
