@@ -327,7 +327,7 @@ class ContactModel:
         d_forces_d_delta = (e3 * lin_and_d[..., 1, :] + eps_lin * du[..., 0, 0:1]
                             + d_forces_dn * n_delta[..., None])
         d_forces_d_xi = e3[..., None] * law + eps_lin[..., None] * du[..., :, 1:]
-        return e3 * lin, d_forces_d_delta, d_forces_d_xi, d_forces_dn, eps * u
+        return e3 * lin, d_forces_d_delta, d_forces_d_xi, d_forces_dn, np.minimum(eps * u, 1.0)
 
 
 def rail_motion(geometry: RailGeometry, params: ContactParameters, speed_mps: float
