@@ -451,3 +451,23 @@ def test_custom_schemas_are_valid_and_name_their_units() -> None:
     cosim = schemas.cosim_step_schema(["exchange_rtt_us", "fmu_step_s", "iterations"])
     assert "[µs]" in cosim["properties"]["exchange_rtt_us"]["description"]
     assert "[s]" in cosim["properties"]["fmu_step_s"]["description"]
+
+
+def test_writer_thread_errors_reach_the_caller() -> None:
+    from orchestrator.write_thread import ThreadSink
+
+    class Failing:
+        def append(self, log_time: int, sequence: int, messages: Any) -> None:
+            raise OSError("disk full")
+
+        def flush(self) -> None:
+            pass
+
+    sink = ThreadSink(Failing(), Failing(), 10**9, batch_steps=1, max_batches=1)  # type: ignore[arg-type]
+    with pytest.raises(RuntimeError, match="writer thread failed") as info:
+        for k in range(1000):
+            sink.append(k, k, [(1, b"{}")])
+            time.sleep(0.001)
+    assert isinstance(info.value.__cause__, OSError)
+    with pytest.raises(RuntimeError):
+        sink.close()
