@@ -52,11 +52,13 @@ def _state(model: TrackModel, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def contact_call_us(config: dict[str, Any] | None = None) -> float:
-    """Median µs of one `TrackModel.evaluate` (the call the track service makes every step)."""
+    """Median µs of one `TrackModel.evaluate` (the call the track service makes every step),
+    for wheelsets riding on the rails at t = 1 s (communication step 1 ms)."""
     model = TrackModel.from_config(config or HARMONIC)
-    q, qd = _state(model)
-    h = 1e-3
-    return _median_us(lambda i: model.evaluate(i, i * h, (i + 1) * h, q, qd))
+    dq, dv = _state(model)
+    offset, rate = model.rail_motion(1.0)
+    q, qd = offset + dq, rate + dv
+    return _median_us(lambda i: model.evaluate(i, 1.0, 1.001, q, qd))
 
 
 def contact_kernel_us(config: dict[str, Any] | None = None) -> float:

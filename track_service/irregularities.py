@@ -95,8 +95,27 @@ class IrregularitySum(Irregularity):
 
     components: tuple[Irregularity, ...] = ()
 
+    def __post_init__(self) -> None:
+        # All sinusoids are evaluated in one vectorised pass (one sine call for any number).
+        harmonics = [c for c in self.components if isinstance(c, Harmonic)]
+        others = tuple(c for c in self.components if not isinstance(c, Harmonic))
+        stacked = None
+        if harmonics:
+            k = np.array([h._k for h in harmonics])[:, None, None, None]
+            phase = np.stack([h._phase for h in harmonics])  # (h, order, side, 1)
+            scale = np.stack([h._scale for h in harmonics])
+            onehot = np.zeros((len(harmonics), 2))
+            onehot[np.arange(len(harmonics)), [h.direction for h in harmonics]] = 1.0
+            stacked = (k, phase, scale, onehot)
+        object.__setattr__(self, "_harmonics", stacked)
+        object.__setattr__(self, "_others", others)
+
     def accumulate(self, x_m: np.ndarray, out: np.ndarray) -> None:
-        for component in self.components:
+        if self._harmonics is not None:
+            k, phase, scale, onehot = self._harmonics
+            terms = scale * np.sin(k * x_m + phase)  # (harmonic, order, side, n)
+            out += np.einsum("hd,hosn->odsn", onehot, terms)
+        for component in self._others:
             component.accumulate(x_m, out)
 
 
