@@ -1,6 +1,7 @@
 """Wheel–rail contact of the four wheelsets: normal and creep forces, generalised forces on each
 wheelset's (z, y, roll, yaw) and their analytic Jacobians; and the rail offsets the forces are
 measured against. Vectorised over the 8 wheels, no root finding in the hot path.
+Decisions, with the numbers they lead to: docs/contact.md.
 
 Axes and signs (DESIGN.md, ROS REP 103): x forward (direction of travel), y left, z up; roll about
 x (positive lifts the left side), yaw about z. Wheelset DOFs (z, y, φ, ψ); side s = +1 left wheel
@@ -21,7 +22,8 @@ aligned with the track. The rates are ṙ = V dr/dx. With Δq = q − r, Δq̇ =
 below depends on (Δq, Δq̇) only — except through the absolute yaw rate ψ̇ = Δψ̇ + ψ̇_o in the
 longitudinal creepage (−s b0 ψ̇/V) and in the spin (ψ̇/V): following a curved alignment
 (ψ̇_o = V d²y/dx²) really does make the outer wheel roll further, so that curving creep cannot be
-written in relative terms. Neglected there: the O(λ²) tangential projection of the gauge rate.
+written in relative terms. (Folding the gauge into z_o adds an O(λ²) term V λ sinγ0 g'/2 to ξ_y;
+accepted.) An FMU linearising in relative motion thus misses only the change of ψ̇_o within a step.
 
 Geometry (linearised about the nominal contact, conical tread of slope λ = tan γ0, contact
 point on the wheel at (0, s b0, −r0) from the wheelset centre, fixed on the rail's nominal
