@@ -2,9 +2,10 @@
 only fills the slots with number tokens.
 
 Why: json.dumps of a dict with a few hundred floats costs ~200 µs here (float repr is slow) and a
-fresh dict per message per step is churn. Instead, every number of a step is formatted by ONE
-orjson call on one float64 vector (shortest round-trip text, NaN/inf → null), split into tokens,
-and each message is `template % tokens`. Constant parts (keys, frame ids, limits) are literal text.
+fresh dict per message per step is churn (persistent dicts + orjson measured 56 µs per step
+against ~40 µs for this). Instead, every number of a step is formatted by ONE orjson call on one
+float64 vector (shortest round-trip text, NaN/inf → null), split into tokens, and each message
+is its constant pieces joined with its tokens. Keys, frame ids and limits are literal text.
 """
 
 from __future__ import annotations
@@ -43,32 +44,38 @@ def _with_slot_text(obj: Any) -> Any:
 
 
 class JsonTemplate:
-    """A JSON object with `Slot`s; `fill(tokens)` gives the bytes with each slot's token inserted."""
+    """A JSON object with `Slot`s; `fill(tokens)` gives the bytes with each slot's token inserted.
+
+    The constant pieces between slots sit at the even places of a list whose odd places `fill`
+    overwrites with the step's tokens before one join (cheaper than `bytes %`, which re-parses
+    the format every call). Not thread-safe: one template per writer thread.
+    """
 
     def __init__(self, skeleton: Mapping[str, Any]) -> None:
         raw = orjson.dumps(_with_slot_text(skeleton), option=orjson.OPT_SERIALIZE_NUMPY)
-        indices = [int(m.group(1)) for m in _SLOT_BYTES.finditer(raw)]
-        self.slot_indices: tuple[int, ...] = tuple(indices)
-        self._template = _SLOT_BYTES.sub(b"%b", raw.replace(b"%", b"%%"))
-        # every slot the same token (a timestamp): joining the constant pieces is ~10x faster
-        self._join: tuple[int, list[bytes]] | None = None
-        if indices and len(set(indices)) == 1:
-            self._join = (indices[0], _SLOT_BYTES.split(raw)[::2])
-        if not indices:
-            self._getter = None
-        elif len(indices) == 1:  # itemgetter of one index returns the item, not a 1-tuple
-            only = indices[0]
-            self._getter = lambda tokens: (tokens[only],)
-        else:
-            self._getter = itemgetter(*indices)
+        parts = _SLOT_BYTES.split(raw)  # constant, slot index, constant, ..., constant
+        self.slot_indices: tuple[int, ...] = tuple(int(i) for i in parts[1::2])
+        self._pieces: list[bytes | None] = list(parts)
+        self._pieces[1::2] = [None] * len(self.slot_indices)
+        self._constant = raw if not self.slot_indices else None
+        self._same: int | None = None  # every slot the same token (a timestamp): plain join
+        if self.slot_indices and len(set(self.slot_indices)) == 1:
+            self._same = self.slot_indices[0]
+            self._constant_pieces = parts[0::2]
+        if len(self.slot_indices) == 1:  # itemgetter of one index returns the item, not a 1-tuple
+            only = self.slot_indices[0]
+            self._getter: Any = lambda tokens: (tokens[only],)
+        elif self.slot_indices:
+            self._getter = itemgetter(*self.slot_indices)
 
     def fill(self, tokens: Sequence[bytes]) -> bytes:
-        if self._join is not None:
-            index, pieces = self._join
-            return tokens[index].join(pieces)
-        if self._getter is None:
-            return self._template.replace(b"%%", b"%")
-        return self._template % self._getter(tokens)
+        if self._constant is not None:
+            return self._constant
+        if self._same is not None:
+            return tokens[self._same].join(self._constant_pieces)
+        pieces = self._pieces
+        pieces[1::2] = self._getter(tokens)
+        return b"".join(pieces)  # type: ignore[arg-type]
 
 
 def number_tokens(values: np.ndarray) -> list[bytes]:

@@ -471,3 +471,31 @@ def test_writer_thread_errors_reach_the_caller() -> None:
     assert isinstance(info.value.__cause__, OSError)
     with pytest.raises(RuntimeError):
         sink.close()
+
+
+def test_json_template_fills_slots_and_keeps_constants() -> None:
+    from orchestrator.jsontemplate import JsonTemplate, Slot, number_tokens
+
+    tokens = [*number_tokens(np.array([1.5, np.nan, -2e-20])), b'{"sec":1,"nsec":5}']
+    t = JsonTemplate({"a": Slot(0), "b": [Slot(1), {"c": Slot(2)}], "k": "100 %", "n": 0.25})
+    assert json.loads(t.fill(tokens)) == {"a": 1.5, "b": [None, {"c": -2e-20}], "k": "100 %",
+                                          "n": 0.25}
+    assert t.slot_indices == (0, 1, 2)
+    stamps = JsonTemplate({"x": {"timestamp": Slot(3)}, "y": [{"timestamp": Slot(3)}]})
+    assert json.loads(stamps.fill(tokens))["y"][0]["timestamp"] == {"sec": 1, "nsec": 5}
+    assert JsonTemplate({"only": "constant"}).fill(tokens) == b'{"only":"constant"}'
+
+
+def test_non_finite_values_are_recorded_as_null(tmp_path: Path) -> None:
+    path = tmp_path / "diverged.mcap"
+    rec = write_run(path, 2, background=False)
+    outputs, contact = synthetic_step(2)
+    outputs[0] = np.nan
+    contact.normal_force_N[0, 0] = np.inf
+    rec.record_step(2, 2 * DT_NS, outputs, contact, cosim_of(2))
+    rec.close()
+    by_topic, _, schema_of, _ = read_all(path)
+    body = json.loads(by_topic["/vehicle/carbody"][2].data)
+    wheel = json.loads(by_topic["/contact/wheelset1"][2].data)["left"]
+    assert body["z"] is None and wheel["normal_force"] is None
+    jsonschema.validate(body, json.loads(schema_of["/vehicle/carbody"].data))
