@@ -6,6 +6,9 @@ statistics and all indexes. The file is written as `<path>.part` and renamed to 
 `close()`; `flush()` of the writer every `flush_every_s` of simulated time bounds what a killed
 run loses, and `recover()` turns such a `.part` file into a valid indexed MCAP.
 
+Per step, every number is formatted once (jsontemplate), the 19 messages go into the open chunk
+in one write (mcap_batch), and chunk compression runs on a worker thread (write_thread).
+
 Metadata records (MCAP metadata maps are str → str):
   versions   the given str → str map as it is;
   scenario, modal, indices, summary   each top-level key → the JSON text of its value
