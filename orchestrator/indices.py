@@ -14,8 +14,10 @@ Definitions (PHYSICS_NOTES.md §6; the recording doc docs/recording.md lists the
                      Default −0.6 m: floor 1.2 m above rail, centre of mass 1.8 m (typical coach;
                      the FMU itself has no heights). `include_gravity_tilt` adds g·roll, which a
                      body-fixed accelerometer would also read (off by default).
-- Nadal: Y/Q per wheel, Y = |lateral_force_N| (taken as the wheel's lateral force in track
-  axes), Q = normal_force_N (floored at `min_wheel_load_N`), as a sliding mean over
+- Nadal: Y/Q per wheel, Y = |lateral_force_N|, the lateral creep force in the contact plane
+  (docs/contact.md: F_y along t_s; the normal force's lateral component ±N sin γ0, opposite on
+  the two wheels of an axle, is not in it: the contact model has no flange), Q = normal_force_N
+  (floored at `min_wheel_load_N`), as a sliding mean over
   `nadal_window_m` (default 2 m, EN 14363 practice); limit tan(γ − arctan μ), γ the flange angle
   (default 70°), μ the friction coefficient (default 0.36) → 1.20.
 - Wheel unloading ΔQ/Q0 = (Q0 − Q)/Q0 per wheel, instantaneous, Q0 the static wheel load (given,
