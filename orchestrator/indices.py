@@ -21,7 +21,8 @@ Definitions (PHYSICS_NOTES.md §6; the recording doc docs/recording.md lists the
   `nadal_window_m` (default 2 m, EN 14363 practice); limit tan(γ − arctan μ), γ the flange angle
   (default 70°), μ the friction coefficient (default 0.36) → 1.20.
 - Wheel unloading ΔQ/Q0 = (Q0 − Q)/Q0 per wheel, instantaneous, Q0 the static wheel load (given,
-  or the normal forces of the first update); limit `delta_q_limit` (default 0.6).
+  or the normal forces of the first update in which every wheel is loaded; NaN until then, and
+  no maxima are taken before it); limit `delta_q_limit` (default 0.6).
 - Prud'homme: ΣY per axle = the wheelset's generalised lateral force (generalized_force[:, 1], the
   net lateral wheel–rail force the track feels), sliding mean over `prudhomme_window_m` (default
   2 m), |ΣY| against α (10 + P0/3) kN, P0 the static axle load in kN (α default 1: passenger).
@@ -54,12 +55,15 @@ VALUE_PATHS: tuple[str, ...] = (
     *(f"wheelset{w + 1}.{s}.y_over_q" for w in range(N_WHEELSETS) for s in SIDES),
     *(f"wheelset{w + 1}.{s}.delta_q_over_q" for w in range(N_WHEELSETS) for s in SIDES),
     *(f"wheelset{w + 1}.sum_y" for w in range(N_WHEELSETS)),
+    # a value, not a constant: it needs the static load, which may come with the first step
+    *(f"wheelset{w + 1}.sum_y_limit" for w in range(N_WHEELSETS)),
 )
 _DIST = 0
 _WZ = slice(1, 5)
 _YQ = slice(5, 13)
 _DQ = slice(13, 21)
 _SY = slice(21, 25)
+_SY_LIMIT = slice(25, 29)
 N_VALUES = len(VALUE_PATHS)
 
 # car body output indices in OUTPUT_NAMES (25 displacements, 25 rates, 25 accelerations)
@@ -167,13 +171,13 @@ class IndexCalculator:
         self._nadal = SlidingMean(window_samples(nadal_window_m, speed_mps, dt_s), (N_WHEELSETS, 2))
         self._prud = SlidingMean(window_samples(prudhomme_window_m, speed_mps, dt_s), (N_WHEELSETS,))
 
+        self.values = np.full(N_VALUES, np.nan)  # layout VALUE_PATHS; NaN = not yet available
         self.static_wheel_load_N: np.ndarray | None = None
         self.prudhomme_limit_N = np.full(N_WHEELSETS, np.nan)
         self._inv_q0 = np.zeros((N_WHEELSETS, 2))
         if static_wheel_load_N is not None:
             self._set_static_load(static_wheel_load_N)
 
-        self.values = np.full(N_VALUES, np.nan)  # layout VALUE_PATHS; NaN = not yet available
         # views into `values`, written in place
         self._yq = self.values[_YQ].reshape(N_WHEELSETS, 2)
         self._dq = self.values[_DQ].reshape(N_WHEELSETS, 2)
@@ -193,13 +197,14 @@ class IndexCalculator:
         self._inv_q0 = 1.0 / q0
         self.prudhomme_limit_N = np.array([prudhomme_limit_N(a, self.prudhomme_alpha)
                                            for a in q0.sum(axis=1)])
+        self.values[_SY_LIMIT] = self.prudhomme_limit_N
 
     def step(self, vehicle_outputs: np.ndarray, contact: ContactResult) -> None:
         """Take one communication step's data; `values` then holds the current indices."""
         out = vehicle_outputs
         k = self._k
-        if self.static_wheel_load_N is None:
-            self._set_static_load(contact.normal_force_N)
+        if self.static_wheel_load_N is None and np.all(contact.normal_force_N > 0.0):
+            self._set_static_load(contact.normal_force_N)  # the first step with every wheel loaded
 
         # Sperling: sample the car body accelerations into the ring; evaluate once per update
         az, pa = float(out[_Z_ACCEL]), float(out[_PITCH_ACCEL])
@@ -219,13 +224,15 @@ class IndexCalculator:
         np.divide(np.abs(contact.lateral_force_N), work, out=work)
         self._nadal.push(work, self._yq)
         # wheel unloading (Q0 − Q)/Q0
-        np.subtract(self.static_wheel_load_N, contact.normal_force_N, out=self._dq)
-        self._dq *= self._inv_q0
+        loaded = self.static_wheel_load_N is not None
+        if loaded:
+            np.subtract(self.static_wheel_load_N, contact.normal_force_N, out=self._dq)
+            self._dq *= self._inv_q0
         # Prud'homme: 2 m mean of the axle's lateral force
         self._prud.push(contact.generalized_force[:, 1], self._sy)
         self.values[_DIST] = k * self.dt_s * self.speed_mps
 
-        if k >= self._settle_steps:  # maxima of Y/Q, ΔQ/Q, ΣY and min of ΣY in one go
+        if loaded and k >= self._settle_steps:  # maxima of Y/Q, ΔQ/Q, ΣY, min of ΣY in one go
             np.maximum(self._max, self._tracked, out=self._max)
             np.minimum(self._min_sy, self._sy, out=self._min_sy)
         self._k = k + 1
@@ -246,13 +253,9 @@ class IndexCalculator:
         return self.current()
 
     def constants(self) -> dict[str, Any]:
-        """The limits, as they appear in every /indices message."""
-        return {
-            **{f"wheelset{w + 1}": {"sum_y_limit": float(self.prudhomme_limit_N[w])}
-               for w in range(N_WHEELSETS)},
-            "limits": {"sperling": self.sperling_limit, "y_over_q": self.nadal_limit,
-                       "delta_q_over_q": self.delta_q_limit},
-        }
+        """The fixed limits, as they appear in every /indices message."""
+        return {"limits": {"sperling": self.sperling_limit, "y_over_q": self.nadal_limit,
+                           "delta_q_over_q": self.delta_q_limit}}
 
     def current(self) -> dict[str, Any]:
         return merge(nest(VALUE_PATHS, self.values.tolist()), self.constants())
@@ -267,7 +270,7 @@ class IndexCalculator:
             return {f"wheelset{w + 1}": {s: _finite_or_none(a[w, i]) for i, s in enumerate(SIDES)}
                     for w in range(N_WHEELSETS)}
 
-        evaluated = self._k > self._settle_steps
+        evaluated = self._k > self._settle_steps and self.static_wheel_load_N is not None
         n_yq = _YQ.stop - _YQ.start
         max_yq = self._max[:n_yq].reshape(N_WHEELSETS, 2)
         max_dq = self._max[n_yq:n_yq + (_DQ.stop - _DQ.start)].reshape(N_WHEELSETS, 2)

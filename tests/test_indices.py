@@ -216,3 +216,16 @@ def test_update_returns_the_indices_message() -> None:
                         "limits"}
     assert set(msg["wheelset2"]) == {"left", "right", "sum_y", "sum_y_limit"}
     assert msg["limits"] == {"sperling": 3.0, "y_over_q": calc.nadal_limit, "delta_q_over_q": 0.6}
+
+
+def test_static_load_waits_for_every_wheel_to_be_loaded() -> None:
+    calc = IndexCalculator(1e-3, 20.0)
+    outputs = np.zeros(75)
+    calc.step(outputs, contact_with(np.zeros((4, 2))))  # run started with the wheels just touching
+    assert calc.static_wheel_load_N is None
+    assert math.isnan(calc.current()["wheelset1"]["left"]["delta_q_over_q"])
+    assert calc.summary()["wheel_unloading"]["passed"] is None
+    calc.step(outputs, contact_with(np.full((4, 2), Q0)))
+    calc.step(outputs, contact_with(np.full((4, 2), 0.8 * Q0)))
+    np.testing.assert_array_equal(calc.static_wheel_load_N, np.full((4, 2), Q0))
+    assert calc.summary()["wheel_unloading"]["max"] == pytest.approx(0.2)

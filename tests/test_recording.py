@@ -266,9 +266,18 @@ def test_context_manager_finishes_an_aborted_run(tmp_path: Path) -> None:
 
 
 def test_index_calculator_from_the_scenario(tmp_path: Path) -> None:
-    rec = Recorder(tmp_path / "d.mcap", scenario=SCENARIO, modal={}, versions={})
+    path = tmp_path / "d.mcap"
+    rec = Recorder(path, scenario=SCENARIO, modal={}, versions={})
     assert rec.indices.dt_s == pytest.approx(0.01) and rec.indices.speed_mps == pytest.approx(20.0)
+    outputs, contact = synthetic_step(0)
+    rec.record_step(0, 0, outputs, contact, {})  # static loads from this first step
     rec.close()
+    by_topic, _, _, _ = read_all(path)
+    first = json.loads(by_topic["/indices"][0].data)
+    p0 = contact.normal_force_N[2].sum()
+    assert first["wheelset3"]["sum_y_limit"] == pytest.approx(10e3 + p0 / 3)
+    assert first["wheelset3"]["left"]["delta_q_over_q"] == 0.0
+    assert by_topic["/cosim/step"][0].data == b'{"step":0,"time":0.0}'
     with pytest.raises(ValueError, match="communication_step_s"):
         Recorder(tmp_path / "e.mcap", scenario={}, modal={}, versions={})
 

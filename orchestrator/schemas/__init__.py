@@ -163,8 +163,7 @@ def _nested(paths: Iterable[str], description: str, title: str) -> dict[str, Any
 
 def indices_paths() -> tuple[str, ...]:
     """Every leaf of an /indices message: the per-step values, then the constant limits."""
-    return (*VALUE_PATHS, *(f"wheelset{w + 1}.sum_y_limit" for w in range(4)),
-            *(f"limits.{k}" for k in LIMIT_TEXT))
+    return (*VALUE_PATHS, *(f"limits.{k}" for k in LIMIT_TEXT))
 
 
 def indices_schema() -> dict[str, Any]:
