@@ -23,6 +23,7 @@ from typing import Protocol
 
 import numpy as np
 
+from track_service.protocol import ns_to_s
 from track_service.result import ContactResult
 from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import VehicleFMU
@@ -48,7 +49,7 @@ class InProcessContact:
     def contact(self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray,
                 velocity: np.ndarray) -> ContactResult:
         t0 = time.perf_counter()
-        result = self.model.evaluate(step, time_ns * 1e-9, end_time_ns * 1e-9,  # type: ignore[attr-defined]
+        result = self.model.evaluate(step, ns_to_s(time_ns), ns_to_s(end_time_ns),  # type: ignore[attr-defined]
                                      displacement, velocity)
         self.last_round_trip_s = time.perf_counter() - t0
         return result

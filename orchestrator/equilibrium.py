@@ -42,13 +42,16 @@ def static_equilibrium(M: np.ndarray, K: np.ndarray, gravity_mps2: float, source
                        initial_penetration_m: float = 1e-4) -> np.ndarray:
     """Displacements (25,) at which the suspension, gravity and contact are in balance."""
     f_g = gravity_force(M, gravity_mps2)
-    u = np.zeros(M.shape[0])
-    # start with every wheel pressed in a little, so the Hertz stiffness (∝ √δ) is not zero
-    u[[9, 13, 17, 21]] = -initial_penetration_m
     zero = np.zeros((4, 4))
     weight = float(np.abs(f_g).sum())
+    # start on the rails as they are at t_0, every wheel pressed in a little so that the Hertz
+    # stiffness (∝ √δ) is not zero
+    u = np.zeros(M.shape[0])
+    rail = source.contact(0, start_ns, start_ns, zero, zero).rail_offset
+    u[WS] = rail.ravel()
+    u[[9, 13, 17, 21]] -= initial_penetration_m
+    result = source.contact(0, start_ns, start_ns, u[WS].reshape(4, 4), zero)
     for _ in range(max_iterations):
-        result = source.contact(0, start_ns, start_ns, u[WS].reshape(4, 4), zero)
         residual = K @ u - f_g - generalized_contact(result)
         if np.abs(residual).max() <= relative_tolerance * weight:
             return u
@@ -58,8 +61,13 @@ def static_equilibrium(M: np.ndarray, K: np.ndarray, gravity_mps2: float, source
         except np.linalg.LinAlgError:
             raise EquilibriumError("the tangent stiffness is singular: a wheel is out of contact "
                                    "and the vehicle is not held") from None
-        # limit the step so no wheel is pulled out of contact by an overshoot
-        scale = min(1.0, 5e-4 / max(np.abs(du).max(), 1e-30))
-        u += scale * du
+        # backtrack while a trial step would lift a wheel off the rail (zero Hertz stiffness)
+        for _halving in range(40):
+            trial = u + du
+            result = source.contact(0, start_ns, start_ns, trial[WS].reshape(4, 4), zero)
+            if np.all(result.in_contact):
+                break
+            du *= 0.5
+        u = trial
     raise EquilibriumError(f"no static equilibrium after {max_iterations} Newton iterations "
                            f"(residual {np.abs(residual).max():.3g} N)")

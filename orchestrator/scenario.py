@@ -23,6 +23,9 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 COUPLINGS = ("newmark", "explicit", "iterative", "monolithic")
+# Irregularities fade in over this length ahead of the front wheelset, so a run starts in static
+# equilibrium on undisturbed track and meets the irregularity without a jump (docs/scenarios.md).
+DEFAULT_LEAD_IN_M = 10.0
 KMH_TO_MPS = 1.0 / 3.6
 DEFAULT_SCENARIO = "default"
 
@@ -94,7 +97,7 @@ class Scenario:
         config: dict[str, Any] = {
             "speed_mps": self.speed_mps,
             "start_position_m": self.run["start_position_m"],
-            "track": copy.deepcopy(self.data["track"]),
+            "track": {"lead_in_m": DEFAULT_LEAD_IN_M, **copy.deepcopy(self.data["track"])},
             "contact": copy.deepcopy(self.data["contact"]),
         }
         if wheelset_x_m is not None:

@@ -119,6 +119,35 @@ class IrregularitySum(Irregularity):
             component.accumulate(x_m, out)
 
 
+@dataclass(frozen=True)
+class LeadIn(Irregularity):
+    """`inner` faded in along the track: zero before `start_m`, a raised-cosine ramp to full
+    amplitude over `length_m`, then unchanged. A run starts on undisturbed track, in static
+    equilibrium, and meets the irregularity smoothly (slope and curvature stay finite)."""
+
+    inner: Irregularity
+    start_m: float
+    length_m: float
+
+    def accumulate(self, x_m: np.ndarray, out: np.ndarray) -> None:
+        inner = np.zeros_like(out)
+        self.inner.accumulate(x_m, inner)
+        if self.length_m <= 0.0:
+            w0 = (x_m >= self.start_m).astype(float)
+            w1 = w2 = np.zeros_like(x_m)
+        else:
+            s = np.clip((x_m - self.start_m) / self.length_m, 0.0, 1.0)
+            inside = (s > 0.0) & (s < 1.0)
+            k = math.pi / self.length_m
+            w0 = 0.5 * (1.0 - np.cos(math.pi * s))
+            w1 = np.where(inside, 0.5 * k * np.sin(math.pi * s), 0.0)
+            w2 = np.where(inside, 0.5 * k * k * np.cos(math.pi * s), 0.0)
+        # product rule for the value, slope and curvature
+        out[0] += w0 * inner[0]
+        out[1] += w1 * inner[0] + w0 * inner[1]
+        out[2] += w2 * inner[0] + 2.0 * w1 * inner[1] + w0 * inner[2]
+
+
 def perfect_track() -> IrregularitySum:
     """No irregularity at all."""
     return IrregularitySum(())

@@ -16,7 +16,7 @@ import numpy as np
 
 from track_service import validation as v
 from track_service.contact import ContactModel, WheelsetContact, rail_map, rail_motion
-from track_service.irregularities import Irregularity, from_config
+from track_service.irregularities import Irregularity, LeadIn, from_config
 from track_service.parameters import ContactParameters
 from track_service.result import ContactResult
 
@@ -65,7 +65,9 @@ class TrackModel:
 
     @classmethod
     def from_config(cls, mapping: Mapping[str, Any]) -> TrackModel:
-        """Build from {"speed_mps", "wheelset_x_m"?, "start_position_m"?, "track"?: {…}, "contact"?: {…}};
+        """Build from {"speed_mps", "wheelset_x_m"?, "start_position_m"?, "track"?: {…}, "contact"?: {…}}
+        (`track.lead_in_m`, default 0: fade the irregularities in over that length from the front
+        wheelset's start position);
         every error names the key (``speed_mps``, ``track.vertical.wavelength_m``, ``contact.conicity``…)."""
         v.table(mapping, "", ("speed_mps", "wheelset_x_m", "start_position_m", "track", "contact"),
                 ("speed_mps",))
@@ -76,7 +78,15 @@ class TrackModel:
         wheelset_x = [v.number(x, f"wheelset_x_m[{i}]") for i, x in enumerate(wheelset_x)]
         start = v.number(mapping.get("start_position_m", 0.0), "start_position_m")
         contact = ContactParameters.from_mapping(mapping.get("contact"), "contact")
-        irregularity = from_config(mapping.get("track"), contact, "track")
+        track = mapping.get("track") or {}
+        if not isinstance(track, Mapping):
+            raise ValueError(f"track must be a table, got {type(track).__name__}")
+        track = dict(track)
+        lead_in_m = v.number(track.pop("lead_in_m", 0.0), "track.lead_in_m", ge=0.0)
+        irregularity = from_config(track, contact, "track")
+        if lead_in_m > 0.0:
+            # the ramp starts where the front wheelset stands at t = 0
+            irregularity = LeadIn(irregularity, start + max(wheelset_x), lead_in_m)
         return cls(irregularity, contact, speed, wheelset_x, start)
 
     # ------------------------------------------------------------ track
