@@ -51,7 +51,7 @@ def test_free_vibration_in_a_mode_shape_has_its_omega_d_and_zeta(fmu3_path: Path
     q = out[:, : v.N_DOF] @ (M @ shape)  # modal coordinate (shape is mass-normalised)
     t = np.arange(len(q)) * h
     guess = (q[0], mode.zeta * mode.omega_n, mode.omega_d, 0.0)
-    (amp, decay, omega_d, _), _ = curve_fit(_damped_cosine, t, q, p0=guess)
+    (_amp, decay, omega_d, _), _ = curve_fit(_damped_cosine, t, q, p0=guess)
     # Newmark average acceleration's period error is of order (ωΔt)²/12 (exactly
     # (ωΔt)/(2 atan(ωΔt/2)) - 1 undamped); allow twice that
     newmark_error = period_elongation(mode.omega_n * h) - 1.0
