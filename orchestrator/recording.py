@@ -277,6 +277,8 @@ class Recorder:
         if outputs.shape != (N_OUTPUTS,):
             raise ValueError(f"vehicle_outputs must have shape (75,), got {outputs.shape}")
         if self._cosim_keys is None:
+            # registers a schema and channel in the caller's thread: safe, because the writer
+            # thread gets its first batch only after this step
             self._setup_cosim(cosim)
         elif cosim.keys() != self._cosim_keyset:
             raise ValueError(f"/cosim/step keys changed: expected {sorted(self._cosim_keyset)}, "
