@@ -72,7 +72,9 @@ def _package_version() -> str:
 
 
 def _json_text(value: Any) -> str:
-    return orjson.dumps(value, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS).decode()
+    # anything JSON has no type for (a Path, a set) is recorded as its str(), not an error
+    return orjson.dumps(value, default=str,
+                        option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS).decode()
 
 
 def json_metadata(record: Mapping[str, Any]) -> dict[str, str]:

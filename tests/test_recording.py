@@ -255,6 +255,13 @@ def test_recorder_rejects_bad_steps_and_closes_once(tmp_path: Path) -> None:
     other.close()
 
 
+def test_metadata_of_types_json_lacks_is_recorded_as_text(tmp_path: Path) -> None:
+    path = tmp_path / "m.mcap"
+    scenario = {**SCENARIO, "vehicle": {"fmu": Path("/x/vehicle.fmu"), "n": np.int64(3)}}
+    Recorder(path, scenario=scenario, modal={}, versions={}).close()
+    assert read_json_metadata(path)["scenario"]["vehicle"] == {"fmu": "/x/vehicle.fmu", "n": 3}
+
+
 def test_context_manager_finishes_an_aborted_run(tmp_path: Path) -> None:
     path = tmp_path / "aborted.mcap"
     with pytest.raises(ZeroDivisionError), write_run(path, 5):
