@@ -7,9 +7,10 @@ as FMU inputs; doStep(H). Schemes:
 - ``newmark``: the FMU treats the contact Jacobians implicitly (stable with stiff Hertz contact
   at H of milliseconds);
 - ``explicit``: zero-order hold of the forces, Jacobians zero (the classic master, a baseline);
-- ``iterative``: the step is repeated from the saved FMU state, with the Jacobians corrected by a
-  Broyden (secant) update, until the force predicted for the step end matches the contact
-  evaluated there (the interface residual) within tolerance.
+- ``iterative``: the step is repeated from the saved FMU state with the Jacobians replaced by the
+  mean of the tangents at the step start and at the latest end-of-step iterate (a trapezoidal
+  secant, exact to second order for a smooth force law), until the force the FMU assumed for the
+  step end matches the contact evaluated there (the interface residual) within tolerance.
 
 The interface residual of every scheme is the same quantity: the contact force at t_{n+1} minus
 the force the FMU assumed for t_{n+1}, max over the wheelsets' (z, y, roll, yaw) components.
@@ -134,6 +135,7 @@ class CoSimulation:
         contact = self._next or self.source.contact(n, t_ns, end_ns, disp, vel)
         rtt_s = time.perf_counter() - t0 if self._next is None else 0.0
         self._next = None
+        # interface residual of the previous step: its contact at t_n against what the FMU assumed
         residual = (float(np.abs(contact.generalized_force - self._predicted_end).max())
                     if self._predicted_end is not None else 0.0)
         # rail at the step start = what the previous exchange gave as its end
@@ -156,13 +158,15 @@ class CoSimulation:
                 break
             d_end, v_end = wheelset_kinematics(end)
             after = self.source.contact(n + 1, end_ns, end_ns + self.step_ns, d_end, v_end)
-            r = after.generalized_force - predicted
-            if float(np.abs(r).max()) <= self.tolerance_N or iterations >= self.iterations_max:
-                self._next, predicted = after, after.generalized_force
+            residual = float(np.abs(after.generalized_force - predicted).max())
+            if residual <= self.tolerance_N or iterations >= self.iterations_max:
+                self._next = after
                 break
-            ku, cv = _broyden(ku, cv, r, start, end, contact, rail_start, self.h)
+            ku = 0.5 * (contact.stiffness_jacobian + after.stiffness_jacobian)
+            cv = 0.5 * (contact.damping_jacobian + after.damping_jacobian)
             self.fmu.set_state(self._state)
             iterations += 1
+        # the residual recorded for the next step is that of this step's accepted iterate
         self._predicted_end = predicted
         return StepRecord(n, t_ns, start, contact, {
             "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": fmu_s / iterations * 1e6,
@@ -177,17 +181,3 @@ class CoSimulation:
         if self._state is not None:
             self.fmu.free_state(self._state)
             self._state = None
-
-
-def _broyden(ku: np.ndarray, cv: np.ndarray, r: np.ndarray, start: np.ndarray, end: np.ndarray,
-             contact: ContactResult, rail_start: tuple[np.ndarray, np.ndarray], h: float,
-             ) -> tuple[np.ndarray, np.ndarray]:
-    """Secant correction of [K_u, K_v/h] so that the linear force hits the step-end force."""
-    du = (end[WS] - start[WS]).reshape(4, 4) - (contact.rail_offset - rail_start[0])
-    dv = ((end[v.N_DOF + 9: v.N_DOF + 25] - start[v.N_DOF + 9: v.N_DOF + 25]).reshape(4, 4)
-          - (contact.rail_rate - rail_start[1]))
-    x = np.concatenate([du, dv * h], axis=1)  # velocities scaled to displacement units
-    norm2 = np.einsum("wj,wj->w", x, x)[:, None, None]
-    safe = np.where(norm2 > 0, norm2, 1.0)
-    update = np.where(norm2 > 0, np.einsum("wi,wj->wij", r, x) / safe, 0.0)
-    return ku + update[:, :, :4], cv + update[:, :, 4:] / h

@@ -61,17 +61,21 @@ class MonolithicReference:
 
     def _substep(self, t_next: float) -> None:
         u_k, v_k, a_k = self.u, self.v, self.a
-        u = u_k + self.dt * v_k + 0.25 * self.dt**2 * a_k  # constant-acceleration predictor
+        u = u_k + self.dt * v_k + 0.5 * self.dt**2 * a_k  # predictor: a_{k+1} = a_k
+        at_roundoff = False
         for _ in range(self.max_newton):
             a = self.a0 * (u - u_k) - self.a2 * v_k - a_k
             vel = v_k + self.dt * ((1 - GAMMA) * a_k + GAMMA * a)
             result = self._contact(t_next, u, vel)
             residual = (self.M @ a + self.C @ vel + self.K @ u - self.f_g
                         - generalized_contact(result))
-            if np.abs(residual).max() <= self.tol:
+            if at_roundoff or np.abs(residual).max() <= self.tol:
                 break
             tangent = self.base_tangent - contact_stiffness(result) - self.a1 * _damping_jacobian(result)
-            u = u - scipy.linalg.solve(tangent, residual)
+            du = scipy.linalg.solve(tangent, residual)
+            u = u - du
+            # an update at round-off level: one more evaluation at u and done
+            at_roundoff = float(np.abs(du).max()) <= 1e-13
         else:
             raise NewtonError(f"Newton did not converge at t = {t_next:.6f} s "
                               f"(residual {np.abs(residual).max():.3g} N)")

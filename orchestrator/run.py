@@ -174,7 +174,6 @@ def _summary_peaks(peak: np.ndarray) -> dict[str, dict[str, float]]:
 def execute(options: RunOptions) -> RunResult:
     """Run a scenario; errors before the first step raise CommandError and write nothing."""
     from orchestrator.interface_check import InterfaceError, require_vehicle_interface
-    from orchestrator.monolithic import MonolithicReference
     from orchestrator.recording import Recorder
     from track_service.client import TrackServiceError, TrackServiceTimeout
     from vehicle_fmu.build import build_fmu
@@ -211,17 +210,7 @@ def execute(options: RunOptions) -> RunResult:
             raise CommandError(f"vehicle FMU: {exc}") from None
         modal = modal_analysis(M, C, K).to_json()
         with _contact_source(scenario, options, track_config, run_id) as source:
-            try:
-                u0 = static_equilibrium(M, K, gravity, source)
-            except (EquilibriumError, TrackServiceError) as exc:
-                raise CommandError(f"static equilibrium: {exc}") from None
-            if scenario.coupling == "monolithic":
-                sim: Any = MonolithicReference(M, C, K, gravity, source.model, step_ns,
-                                               scenario.run["substeps"])
-            else:
-                sim = CoSimulation(fmu, source, scenario.coupling, step_ns,
-                                   scenario.run["iterations_max"], scenario.run["tolerance_N"])
-            sim.initialize(u0)
+            sim, u0 = make_simulator(scenario, fmu, source, M, C, K, gravity)
             recorder = Recorder(out, scenario=scenario.data, modal=modal,
                                 versions=versions(fmu_path),
                                 wheelset_x_m=wheelset_positions_m(params)) if out else None
@@ -258,6 +247,26 @@ def execute(options: RunOptions) -> RunResult:
                     result.indices = _indices_summary(recorder)
                     recorder.close(summary=summary_dict(result))
     return result
+
+
+def make_simulator(scenario: Scenario, fmu: VehicleFMU, source: Any, M: np.ndarray, C: np.ndarray,
+                   K: np.ndarray, gravity_mps2: float) -> tuple[Any, np.ndarray]:
+    """The stepping object of the scenario's coupling, initialised in static equilibrium."""
+    from orchestrator.monolithic import MonolithicReference
+    from track_service.client import TrackServiceError
+
+    try:
+        u0 = static_equilibrium(M, K, gravity_mps2, source)
+    except (EquilibriumError, TrackServiceError) as exc:
+        raise CommandError(f"static equilibrium: {exc}") from None
+    if scenario.coupling == "monolithic":
+        sim: Any = MonolithicReference(M, C, K, gravity_mps2, source.model, scenario.step_ns,
+                                       scenario.run["substeps"])
+    else:
+        sim = CoSimulation(fmu, source, scenario.coupling, scenario.step_ns,
+                           scenario.run["iterations_max"], scenario.run["tolerance_N"])
+    sim.initialize(u0)
+    return sim, u0
 
 
 def _indices_summary(recorder: Any) -> dict[str, Any]:

@@ -121,9 +121,11 @@ class IrregularitySum(Irregularity):
 
 @dataclass(frozen=True)
 class LeadIn(Irregularity):
-    """`inner` faded in along the track: zero before `start_m`, a raised-cosine ramp to full
-    amplitude over `length_m`, then unchanged. A run starts on undisturbed track, in static
-    equilibrium, and meets the irregularity smoothly (slope and curvature stay finite)."""
+    """`inner` faded in along the track: zero before `start_m`, a smooth ramp to full amplitude
+    over `length_m`, then unchanged. A run starts on undisturbed track, in static equilibrium,
+    and meets the irregularity smoothly. The ramp is the quintic smoothstep 10s³ − 15s⁴ + 6s⁵,
+    whose slope and curvature vanish at both ends: the rail's acceleration has no jump, which a
+    co-simulation's interpolation of the rail between exchanges would turn into an O(H²) error."""
 
     inner: Irregularity
     start_m: float
@@ -137,11 +139,10 @@ class LeadIn(Irregularity):
             w1 = w2 = np.zeros_like(x_m)
         else:
             s = np.clip((x_m - self.start_m) / self.length_m, 0.0, 1.0)
-            inside = (s > 0.0) & (s < 1.0)
-            k = math.pi / self.length_m
-            w0 = 0.5 * (1.0 - np.cos(math.pi * s))
-            w1 = np.where(inside, 0.5 * k * np.sin(math.pi * s), 0.0)
-            w2 = np.where(inside, 0.5 * k * k * np.cos(math.pi * s), 0.0)
+            L = self.length_m
+            w0 = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+            w1 = 30.0 * s**2 * (1.0 - s) ** 2 / L
+            w2 = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (L * L)
         # product rule for the value, slope and curvature
         out[0] += w0 * inner[0]
         out[1] += w1 * inner[0] + w0 * inner[1]

@@ -1,0 +1,100 @@
+"""Run a scenario in-process (no Zenoh, no recording) and compare couplings with the reference.
+
+Used by the accuracy tests and by `railcosim bench` for its max-error column. The error of a
+signal is max |x − x_ref| over the common time points divided by the reference's response
+amplitude, max |x_ref − x_ref(0)| (the run starts in static equilibrium).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from orchestrator.coupling import InProcessContact
+from orchestrator.run import make_simulator, wheelset_positions_m
+from orchestrator.scenario import Scenario, load_scenario
+from vehicle_fmu import variables as v
+from vehicle_fmu.build import build_fmu
+from vehicle_fmu.runtime import VehicleFMU
+
+# the signals the coupling is judged on: name -> DOF indices (normal forces handled apart)
+SIGNALS: dict[str, tuple[int, ...]] = {
+    "carbody.z": (0,), "carbody.pitch": (2,), "carbody.roll": (1,),
+    "wheelset.y": (10, 14, 18, 22),
+}
+MIN_AMPLITUDE = {"carbody.z": 1e-7, "carbody.pitch": 1e-8, "carbody.roll": 1e-8,
+                 "wheelset.y": 1e-7, "normal_force": 1.0}
+
+
+@dataclass
+class Trace:
+    time_ns: np.ndarray  # (n,)
+    displacement: np.ndarray  # (n, 25)
+    normal_force_N: np.ndarray  # (n, 4, 2)
+    status: str = "completed"  # or "diverged"
+
+
+def simulate(scenario: Scenario) -> Trace:
+    """The scenario's run with its own coupling, the track model called directly."""
+    from track_service.model import TrackModel
+    from vehicle_fmu.runtime import VehicleFMUError
+
+    params = scenario.vehicle_parameters
+    times, disp, normal = [], [], []
+    status = "completed"
+    with VehicleFMU(scenario.vehicle_fmu or build_fmu(3), instance_name=scenario.name) as fmu:
+        fmu.set_parameters({**params, v.SUBSTEPS_NAME: scenario.run["substeps"]})
+        M, C, K = fmu.matrices()
+        gravity = float(fmu.get_float64(["gravity"])[0])
+        model = TrackModel.from_config(scenario.track_config(wheelset_positions_m(params)))
+        sim, _ = make_simulator(scenario, fmu, InProcessContact(model), M, C, K, gravity)
+        try:
+            for n in range(scenario.n_steps):
+                rec = sim.step(n)
+                if not np.isfinite(rec.outputs).all():
+                    raise VehicleFMUError("non-finite state")
+                times.append(rec.time_ns)
+                disp.append(rec.outputs[: v.N_DOF].copy())
+                normal.append(rec.contact.normal_force_N.copy())
+        except VehicleFMUError:
+            status = "diverged"
+        finally:
+            if hasattr(sim, "close"):
+                sim.close()
+    return Trace(np.array(times, dtype=np.int64), np.array(disp).reshape(-1, v.N_DOF),
+                 np.array(normal).reshape(-1, 4, 2), status)
+
+
+def variant(name: str, overrides: Sequence[str] = (), **run: object) -> Scenario:
+    """A packaged scenario with `--set`-style overrides and [run] values."""
+    extra = [f"run.{key}={value!r}".replace("'", '"') for key, value in run.items()]
+    return load_scenario(name, [*overrides, *extra])
+
+
+def relative_errors(trace: Trace, reference: Trace) -> dict[str, float]:
+    """Per signal, max |x − x_ref| / response amplitude of x_ref; inf if the trace diverged."""
+    common, i, j = np.intersect1d(trace.time_ns, reference.time_ns, return_indices=True)
+    # a trace that stopped early (diverged) or shares too few time points with the reference
+    complete = (trace.status == "completed" and len(common) >= 10
+                and trace.time_ns[-1] >= reference.time_ns[-1] - (trace.time_ns[1] - trace.time_ns[0]))
+    out: dict[str, float] = {}
+    for name, dofs in SIGNALS.items():
+        ref = reference.displacement[:, dofs]
+        amplitude = float(np.abs(ref - ref[0]).max())
+        if amplitude < MIN_AMPLITUDE[name]:
+            continue  # not excited by this scenario
+        if not complete:
+            out[name] = float("inf")
+            continue
+        err = float(np.abs(trace.displacement[i][:, dofs] - ref[j]).max())
+        out[name] = err / amplitude
+    ref_n = reference.normal_force_N
+    amplitude = float(np.abs(ref_n - ref_n[0]).max())
+    if amplitude >= MIN_AMPLITUDE["normal_force"]:
+        if not complete:
+            out["normal_force"] = float("inf")
+        else:
+            out["normal_force"] = float(np.abs(trace.normal_force_N[i] - ref_n[j]).max()) / amplitude
+    return out
