@@ -11,7 +11,7 @@ from orchestrator.errors import CommandError
 from vehicle_fmu.modal import (
     DEFAULT_WAVELENGTHS_M,
     ModalResult,
-    add_wheel_rail_stiffness,
+    add_wheelset_blocks,
     fmu_matrices,
     mac,
     modal_analysis,
@@ -24,23 +24,26 @@ N_WHEELS = 8
 
 
 def static_wheel_load_N(M: np.ndarray, gravity_mps2: float) -> float:
-    """Static load of one wheel. The vehicle is symmetric front/rear and left/right, so each of
-    the eight wheels carries an eighth of the weight of every body (z DOFs: 0, 3, 6, 9, 13, ...)."""
-    z_dofs = [0, 3, 6] + [9 + 4 * w for w in range(4)]
-    return float(sum(M[i, i] for i in z_dofs)) * gravity_mps2 / N_WHEELS
+    """Static vertical load of one wheel, from the FMU's masses (the vehicle is symmetric)."""
+    from track_service.model import static_wheel_load_N as wheel_load
+
+    return wheel_load(M[0, 0], M[3, 3], M[9, 9], gravity_mps2)
 
 
 def on_track_stiffness(M: np.ndarray, K: np.ndarray, gravity_mps2: float) -> tuple[np.ndarray, dict]:
-    from track_service.hertz import linearised_normal_stiffness
+    """K plus the wheel-rail contact of every wheelset linearised at its static load, at rest
+    (Hertz normal stiffness of both wheels with its roll and gravitational lateral terms; no creep
+    at zero speed)."""
+    from track_service.model import on_track_stiffness as contact_stiffness
     from track_service.parameters import ContactParameters
 
     contact = ContactParameters()
     load = static_wheel_load_N(M, gravity_mps2)
-    k_wheel = linearised_normal_stiffness(load, contact)
-    b0 = contact.contact_half_distance_m
-    info = {"static_wheel_load_N": load, "hertz_stiffness_N_per_m": k_wheel,
-            "contact_half_distance_m": b0}
-    return add_wheel_rail_stiffness(K, k_wheel, b0), info
+    block, _ = contact_stiffness(contact, load, 0.0)
+    info = {"static_wheel_load_N": load, "hertz_stiffness_N_per_m": float(block[0, 0]) / 2,
+            "contact_half_distance_m": contact.contact_half_distance_m,
+            "wheelset_contact_stiffness": block.tolist()}
+    return add_wheelset_blocks(K, block), info
 
 
 def _clean(obj: object) -> object:
@@ -99,9 +102,10 @@ def run_modal(parameters: dict[str, float], wavelengths_m: list[float] | None, o
     print(table4(free))
     if track is not None and info is not None:
         print()
-        print(f"On the track: each wheel held by the Hertz contact linearised at its static load "
-              f"{info['static_wheel_load_N'] / 1e3:.2f} kN: k = "
-              f"{info['hertz_stiffness_N_per_m']:.4g} N/m at y = ±{info['contact_half_distance_m']} m.")
+        print(f"On the track: every wheelset held by the wheel-rail contact linearised at the static "
+              f"wheel load {info['static_wheel_load_N'] / 1e3:.2f} kN, at rest: vertical Hertz "
+              f"stiffness {info['hertz_stiffness_N_per_m']:.4g} N/m per wheel at y = "
+              f"±{info['contact_half_distance_m']} m, with its roll and gravitational lateral terms.")
         print()
         print(table3(track, title="Table 3 on the track"))
         print()

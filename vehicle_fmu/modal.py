@@ -142,15 +142,13 @@ def modal_analysis(M: np.ndarray, C: np.ndarray, K: np.ndarray,
     )
 
 
-def add_wheel_rail_stiffness(K: np.ndarray, wheel_stiffness_N_per_m: float,
-                             contact_half_distance_m: float) -> np.ndarray:
-    """K plus a vertical contact spring under each wheel (at y = ±b0) of every wheelset."""
-    K_track = K.copy()
+def add_wheelset_blocks(matrix: np.ndarray, block: np.ndarray) -> np.ndarray:
+    """`matrix` (25x25) plus the same 4x4 (z, y, roll, yaw) block on every wheelset."""
+    out = matrix.copy()
     for w in range(4):
-        iz, iroll = 9 + 4 * w, 9 + 4 * w + 2
-        K_track[iz, iz] += 2.0 * wheel_stiffness_N_per_m
-        K_track[iroll, iroll] += 2.0 * wheel_stiffness_N_per_m * contact_half_distance_m**2
-    return K_track
+        i = 9 + 4 * w
+        out[i:i + 4, i:i + 4] += block
+    return out
 
 
 def mac(a: np.ndarray, b: np.ndarray, M: np.ndarray) -> float:
