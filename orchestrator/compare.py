@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from orchestrator.coupling import InProcessContact
+from orchestrator.coupling import DivergenceError, InProcessContact
 from orchestrator.run import make_simulator, wheelset_positions_m
 from orchestrator.scenario import Scenario, load_scenario
 from vehicle_fmu import variables as v
@@ -58,7 +58,7 @@ def simulate(scenario: Scenario) -> Trace:
                 times.append(rec.time_ns)
                 disp.append(rec.outputs[: v.N_DOF].copy())
                 normal.append(rec.contact.normal_force_N.copy())
-        except VehicleFMUError:
+        except (VehicleFMUError, DivergenceError):
             status = "diverged"
         finally:
             if hasattr(sim, "close"):

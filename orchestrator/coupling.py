@@ -33,6 +33,26 @@ WS = slice(9, 25)  # wheelset DOFs in the 25-DOF order
 N_IN = v.INPUTS_PER_WHEELSET
 
 
+# A displacement beyond 1 m or 1 rad is far outside this small-rotation vehicle model: the run
+# has diverged (typically the explicit coupling at a step too long for the Hertz contact).
+DIVERGENCE_LIMIT = 1.0
+
+
+class DivergenceError(RuntimeError):
+    """The coupled state left the model's range (non-finite or beyond DIVERGENCE_LIMIT)."""
+
+
+def check_state(outputs: np.ndarray, step: int, time_ns: int) -> None:
+    displacement = outputs[: v.N_DOF]
+    if np.isfinite(outputs).all() and np.abs(displacement).max() <= DIVERGENCE_LIMIT:
+        return
+    worst = int(np.argmax(np.where(np.isfinite(displacement), np.abs(displacement), np.inf)))
+    raise DivergenceError(
+        f"the coupled state diverged at step {step} (t = {time_ns * 1e-9:.6f} s): "
+        f"{v.DOF_NAMES[worst]} = {displacement[worst]:.3g}; shorten run.communication_step_s or "
+        "use the newmark coupling")
+
+
 class ContactSource(Protocol):
     """Where contact comes from: the Zenoh `TrackClient`, or `InProcessContact`."""
 
@@ -130,6 +150,7 @@ class CoSimulation:
         t_ns = n * self.step_ns
         end_ns = t_ns + self.step_ns
         start = self.fmu.outputs().copy()
+        check_state(start, n, t_ns)
         disp, vel = wheelset_kinematics(start)
         t0 = time.perf_counter()
         contact = self._next or self.source.contact(n, t_ns, end_ns, disp, vel)

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from orchestrator.coupling import CoSimulation, InProcessContact
+from orchestrator.coupling import CoSimulation, DivergenceError, InProcessContact
 from orchestrator.equilibrium import EquilibriumError, static_equilibrium
 from orchestrator.errors import CommandError
 from orchestrator.scenario import Scenario, ScenarioError, load_scenario
@@ -235,6 +235,8 @@ def execute(options: RunOptions) -> RunResult:
                 result.status, result.message = "service-timeout", str(exc)
             except TrackServiceError as exc:
                 result.status, result.message = "failed", f"track service: {exc}"
+            except DivergenceError as exc:
+                result.status, result.message = "diverged", str(exc)
             except VehicleFMUError as exc:
                 result.status, result.message = "diverged", f"vehicle FMU: {exc}"
             finally:

@@ -1,0 +1,249 @@
+"""`railcosim run`: recordings, equilibrium, bad scenarios, and runs that stop early."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import zipfile
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from orchestrator.errors import CommandError
+from orchestrator.run import RunOptions, execute
+from orchestrator.scenario import ScenarioError, load_scenario, packaged_scenarios
+
+TOPICS = ({f"/vehicle/{b}" for b in ("carbody", "bogie1", "bogie2")}
+          | {f"/vehicle/wheelset{w}" for w in range(1, 5)}
+          | {f"/contact/wheelset{w}" for w in range(1, 5)}
+          | {f"/track/wheelset{w}" for w in range(1, 5)}
+          | {"/cosim/step", "/indices", "/tf", "/scene"})
+
+
+def _read(path: Path) -> tuple[dict[str, list], dict[str, dict], dict]:
+    messages: dict[str, list] = {}
+    schemas: dict[str, dict] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            messages.setdefault(channel.topic, []).append((message.log_time, message.data))
+            schemas[channel.topic] = json.loads(schema.data)
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    assert summary is not None and summary.statistics.message_count == sum(map(len, messages.values()))
+    return messages, schemas, metadata
+
+
+@pytest.mark.integration
+def test_run_over_in_process_zenoh_records_every_topic_every_step(tmp_path: Path) -> None:
+    out = tmp_path / "run.mcap"
+    result = execute(RunOptions("default", ["run.track_length_m=3"], out=out, progress=False))
+    assert result.ok, result.message
+    assert result.steps_done == result.steps_planned == math.ceil(3.0 / (59 / 3.6) / 0.001)
+    messages, schemas, metadata = _read(out)
+    assert set(messages) == TOPICS
+    for topic, items in messages.items():
+        assert len(items) == result.steps_done, topic
+        times = [t for t, _ in items]
+        assert all(b > a for a, b in itertools.pairwise(times)), topic
+        validator = jsonschema.Draft202012Validator(schemas[topic])
+        for _, data in items[:: max(1, len(items) // 20)]:
+            validator.validate(json.loads(data))
+    assert {"scenario", "modal", "versions"} <= set(metadata)
+    assert not out.with_suffix(".mcap.part").exists()
+
+
+def test_no_irregularity_keeps_the_vehicle_in_equilibrium(tmp_path: Path) -> None:
+    scenario = tmp_path / "flat.toml"
+    scenario.write_text('name = "flat"\n[run]\nspeed_kmh = 80.0\ntrack_length_m = 10.0\n')
+    out = tmp_path / "flat.mcap"
+    result = execute(RunOptions(str(scenario), out=out, transport="direct", progress=False))
+    assert result.ok
+    messages, _, _ = _read(out)
+    worst = 0.0
+    for topic in (t for t in TOPICS if t.startswith("/vehicle/")):
+        for _, data in messages[topic]:
+            body = json.loads(data)
+            worst = max(worst, *(abs(v) for k, v in body.items() if k.endswith("_accel")))
+    assert worst < 1e-6
+
+
+@pytest.mark.parametrize(
+    ("override", "named"),
+    [
+        ("run.speed_kmh=-10", "run.speed_kmh"),
+        ("run.speeed_kmh=10", "run.speeed_kmh"),
+        ('run.coupling="implicitish"', "run.coupling"),
+        ('run.track_length_m="long"', "run.track_length_m"),
+        ("track.vertical.wavelength_m=-1", "track.vertical.wavelength_m"),
+        ("track.verticle.amplitude_m=0.01", "track.verticle"),
+        ("contact.friction_coefficient=-0.3", "contact.friction_coefficient"),
+        ('vehicle.parameters."carbody.mass"=1.0', "carbody.mass"),
+        ("run.communication_step_s=1.5e-10", "run.communication_step_s"),
+    ],
+)
+def test_bad_scenario_values_are_named(override: str, named: str) -> None:
+    with pytest.raises(ScenarioError, match=named.replace(".", r"\.")):
+        load_scenario("default", [override])
+
+
+def test_bad_scenario_writes_nothing_and_exits_2(tmp_path: Path) -> None:
+    out = tmp_path / "never.mcap"
+    proc = subprocess.run([sys.executable, "-m", "orchestrator", "run", "default", "--out", str(out),
+                           "--set", "run.coupling=sideways"], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "run.coupling" in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_existing_recording_is_not_overwritten_without_force(tmp_path: Path) -> None:
+    out = tmp_path / "keep.mcap"
+    out.write_bytes(b"precious")
+    with pytest.raises(CommandError, match="--force"):
+        execute(RunOptions("default", ["run.track_length_m=1"], out=out, progress=False))
+    assert out.read_bytes() == b"precious"
+
+
+def test_every_packaged_scenario_loads() -> None:
+    names = packaged_scenarios()
+    expected = {"default", "mode1-lateral", "mode2-bounce", "mode3-pitch", "mode4-bogie-roll",
+                "mode5-yaw", "mode6-roll", "mode7-bogie-pitch"}
+    assert expected <= set(names)
+    assert any(name.startswith("stochastic") for name in names)
+    for name in names:
+        scenario = load_scenario(name)
+        assert scenario.run["track_length_m"] == 300.0
+    assert load_scenario("mode2-bounce").run["speed_kmh"] == 59.0
+    assert load_scenario("mode4-bogie-roll").data["track"]["vertical"]["lag_deg"] == 180.0
+
+
+def test_diverging_run_stops_with_a_valid_recording(tmp_path: Path) -> None:
+    out = tmp_path / "diverge.mcap"
+    result = execute(RunOptions("default", ["run.coupling=explicit", "run.communication_step_s=0.005",
+                                            "run.substeps=25", "run.track_length_m=30"],
+                                out=out, transport="direct", progress=False))
+    assert result.status == "diverged" and not result.ok
+    assert 0 < result.steps_done < result.steps_planned
+    assert "diverged" in result.message and "communication_step_s" in result.message
+    messages, _, metadata = _read(out)
+    assert len(messages["/cosim/step"]) == result.steps_done
+    assert json.loads(metadata["summary"]["status"]) == "diverged"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.integration
+def test_run_stops_when_the_track_service_stops_answering(tmp_path: Path) -> None:
+    from track_service.model import TrackModel
+    from track_service.service import TrackService
+    from track_service.zenoh_config import build_config, open_session
+
+    stop_after, released = 150, threading.Event()
+
+    class StallingModel:
+        def __init__(self, config: dict) -> None:
+            self.model = TrackModel.from_config(config)
+
+        def evaluate(self, step, time_s, end_time_s, displacement, velocity):
+            if step >= stop_after:
+                released.wait(10.0)  # the service hangs: no reply
+            return self.model.evaluate(step, time_s, end_time_s, displacement, velocity)
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    session = open_session(build_config(listen=[endpoint], connect=[]))
+    service = TrackService(session, None, model_factory=StallingModel)
+    out = tmp_path / "stalled.mcap"
+    try:
+        t0 = time.monotonic()
+        result = execute(RunOptions("default", ["run.track_length_m=10", "run.service_timeout_s=1.0"],
+                                    out=out, connect=[endpoint], progress=False))
+        elapsed = time.monotonic() - t0
+    finally:
+        released.set()
+        service.close()
+        session.close()
+    assert result.status == "service-timeout"
+    assert "stopped answering" in result.message
+    assert result.steps_done == stop_after
+    assert elapsed < 30
+    messages, _, _ = _read(out)
+    assert all(len(items) == stop_after for items in messages.values())
+
+
+@pytest.mark.integration
+def test_ctrl_c_stops_the_run_and_keeps_the_recording(tmp_path: Path) -> None:
+    out = tmp_path / "interrupted.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", "default", "--out", str(out),
+                             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    part = out.with_suffix(".mcap.part")
+    deadline = time.monotonic() + 60
+    while not (part.exists() and part.stat().st_size > 200_000) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 1, stderr
+    assert "interrupted" in stdout
+    messages, _, metadata = _read(out)
+    steps = len(messages["/cosim/step"])
+    assert steps > 0 and all(len(items) == steps for items in messages.values())
+    assert json.loads(metadata["summary"]["status"]) == "interrupted"
+
+
+def test_a_vehicle_fmu_without_the_interface_is_refused_with_what_is_missing(tmp_path: Path) -> None:
+    fmu = tmp_path / "other.fmu"
+    with zipfile.ZipFile(fmu, "w") as zf:
+        zf.writestr("modelDescription.xml", """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="3.0" modelName="other" instantiationToken="{x}">
+  <CoSimulation modelIdentifier="other"/>
+  <ModelVariables>
+    <Float64 name="time" valueReference="0" causality="independent" variability="continuous"/>
+    <Float64 name="carbody.z" valueReference="1" causality="input" variability="continuous" start="0"/>
+  </ModelVariables>
+  <ModelStructure/>
+</fmiModelDescription>""")
+    with pytest.raises(CommandError) as err:
+        execute(RunOptions("default", [f'vehicle.fmu="{fmu}"', "run.track_length_m=1"],
+                           out=tmp_path / "x.mcap", progress=False))
+    text = str(err.value)
+    assert "missing variables" in text and "wheelset1.force_z" in text
+    assert "carbody.z: is input Float64, expected output Float64" in text
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_another_fmu_with_the_interface_runs(tmp_path: Path, fmu3_path: Path) -> None:
+    copy = tmp_path / "my_vehicle.fmu"
+    copy.write_bytes(fmu3_path.read_bytes())
+    result = execute(RunOptions("default", [f'vehicle.fmu="{copy}"', "run.track_length_m=1"],
+                                out=tmp_path / "mine.mcap", transport="direct", progress=False))
+    assert result.ok
+
+
+def test_plugin_network_serves_exactly_the_direct_model(railcosim_network) -> None:
+    from track_service.model import TrackModel
+
+    config = load_scenario("mode4-bogie-roll").track_config()
+    client = railcosim_network.client("plugin-check", config)
+    model = TrackModel.from_config(config)
+    displacement = np.zeros((4, 4))
+    displacement[:, 0] = -1e-4
+    velocity = np.full((4, 4), 1e-3)
+    remote = client.contact(0, 0, 1_000_000, displacement, velocity)
+    direct = model.evaluate(0, 0.0, 1e-3, displacement, velocity)
+    for name, value in direct.array_fields().items():
+        np.testing.assert_array_equal(getattr(remote, name), value)
