@@ -272,8 +272,7 @@ def make_simulator(scenario: Scenario, fmu: VehicleFMU, source: Any, M: np.ndarr
 
 
 def _indices_summary(recorder: Any) -> dict[str, Any]:
-    summary = getattr(recorder, "indices_summary", None)
-    return summary() if callable(summary) else {}
+    return dict(recorder.indices.summary())
 
 
 def summary_dict(result: RunResult) -> dict[str, Any]:
@@ -281,6 +280,38 @@ def summary_dict(result: RunResult) -> dict[str, Any]:
             "steps_planned": result.steps_planned, "wall_s": result.wall_s,
             "peaks_from_equilibrium": result.peaks, "contact_loss_s": result.contact_loss_s,
             "indices": result.indices}
+
+
+def _verdict(passed: bool | None) -> str:
+    return {True: "within the limit", False: "EXCEEDS the limit", None: "not evaluated"}[passed]
+
+
+def _number(x: float | None, digits: int = 3) -> str:
+    return "n/a" if x is None else f"{x:.{digits}g}"
+
+
+def _format_indices(ix: dict[str, Any]) -> list[str]:
+    """The ride and safety indices of the recording, one line each."""
+    if not ix:
+        return []
+    lines = ["ride comfort and running safety:"]
+    sp = ix["sperling"]
+    channels = ", ".join(f"{c} {_number(sp[c]['max'])}" for c in ("vertical", "vertical_bogie1",
+                                                                  "vertical_bogie2", "lateral"))
+    lines.append(f"  Sperling W_z max ({sp['window_s']:g} s windows): {channels} "
+                 f"(limit {sp['limit']:g}: {_verdict(sp['passed'])})")
+    na = ix["nadal"]
+    lines.append(f"  Nadal Y/Q max {_number(na['max'])} against {na['limit']:.3f} "
+                 f"({na['flange_angle_deg']:g}°, μ {na['friction']:g}): {_verdict(na['passed'])}")
+    wu = ix["wheel_unloading"]
+    lines.append(f"  wheel unloading ΔQ/Q max {_number(wu['max'])} against {wu['limit']:g}: "
+                 f"{_verdict(wu['passed'])}")
+    pr = ix["prudhomme"]
+    worst = max((v for v in pr["max_abs_sum_y_N"].values() if v is not None), default=None)
+    limit = min(v for v in pr["limit_N"].values() if v is not None) if worst is not None else None
+    lines.append(f"  Prud'homme ΣY max {_number(None if worst is None else worst / 1e3)} kN against "
+                 f"{_number(None if limit is None else limit / 1e3)} kN: {_verdict(pr['passed'])}")
+    return lines
 
 
 def format_summary(result: RunResult) -> str:
@@ -303,8 +334,7 @@ def format_summary(result: RunResult) -> str:
             parts.append(f"{dof} {value * scale:.3f} {unit}")
         lines.append(f"  {body:<10} " + ", ".join(parts))
     lines.append(f"contact loss: {result.contact_loss_s:.3f} s (any wheel)")
-    for key, value in result.indices.items():
-        lines.append(f"  {key}: {value}")
+    lines += _format_indices(result.indices)
     if result.recording is not None:
         lines.append(f"recording: {result.recording}")
     return "\n".join(lines)
