@@ -103,6 +103,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
 
+    p = sub.add_parser("bench", help="the benchmark table: monolithic, in-process, over Zenoh, …",
+                       description="One table, one run, this machine: the scenario with full "
+                                   "recording as (a) the monolithic reference, (b) in-process "
+                                   "co-simulation, (c) over Zenoh in one process, (d) over Zenoh "
+                                   "with the track service in another process; FMPy's simulate_fmu "
+                                   "and libcosim (extra 'bench') on the same steps; the bare Zenoh "
+                                   "round trip and FMU step; and the performance targets met or "
+                                   "missed. Takes a few minutes.")
+    p.add_argument("--json", action="store_true", help="print the JSON object instead of the table")
+    p.add_argument("--scenario", default="default", help="scenario name or file (default: default)")
+    p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
+                   help="override a scenario value (repeatable), e.g. --set run.track_length_m=50")
+    p.add_argument("--rows", help="comma-separated subset of rows (default: all)")
+    p.set_defaults(func=_cmd_bench)
+
     p = sub.add_parser("track-service", help="serve track irregularities and contact over Zenoh",
                        description="Serve the track irregularities and wheel-rail contact of one "
                                    "or many runs over Eclipse Zenoh (peer mode, multicast "
@@ -147,6 +162,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
     result = execute(options)
     print(format_summary(result))
     return 0 if result.ok else 1
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    import json
+
+    from orchestrator.bench import ROWS, format_table, run_bench
+
+    rows = ROWS if not args.rows else tuple(r.strip() for r in args.rows.split(","))
+    unknown = [r for r in rows if r not in ROWS]
+    if unknown:
+        raise CommandError(f"unknown bench row(s) {', '.join(unknown)}; rows: {', '.join(ROWS)}")
+    if "libcosim" in rows:
+        try:
+            import libcosimpy  # noqa: F401
+        except ImportError:
+            rows = tuple(r for r in rows if r != "libcosim")
+            print("bench: libcosimpy is not installed (pip install 'railcosim[bench]'); "
+                  "skipping the libcosim row", file=sys.stderr)
+    result = run_bench(args.scenario, args.overrides, rows, progress=not args.json)
+    print(json.dumps(result, indent=2) if args.json else format_table(result))
+    return 0
 
 
 def _cmd_track_service(args: argparse.Namespace) -> int:

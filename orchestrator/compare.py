@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -65,6 +66,32 @@ def simulate(scenario: Scenario) -> Trace:
                 sim.close()
     return Trace(np.array(times, dtype=np.int64), np.array(disp).reshape(-1, v.N_DOF),
                  np.array(normal).reshape(-1, 4, 2), status)
+
+
+def trace_from_recording(path: Path) -> Trace:
+    """Displacements and normal forces of every step from a railcosim recording."""
+    import json
+
+    from mcap.reader import make_reader
+
+    from orchestrator.run import BODIES
+
+    topics = [f"/vehicle/{b}" for b in BODIES] + [f"/contact/wheelset{w}" for w in range(1, 5)]
+    steps: dict[int, dict[str, dict]] = {}
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=topics):
+            steps.setdefault(message.log_time, {})[channel.topic] = json.loads(message.data)
+    times = np.array(sorted(steps), dtype=np.int64)
+    disp = np.zeros((len(times), v.N_DOF))
+    normal = np.zeros((len(times), 4, 2))
+    for k, t in enumerate(times):
+        for i, name in enumerate(v.DOF_NAMES):
+            body, dof = name.split(".")
+            disp[k, i] = steps[t][f"/vehicle/{body}"][dof]
+        for w in range(4):
+            c = steps[t][f"/contact/wheelset{w + 1}"]
+            normal[k, w] = (c["left"]["normal_force"], c["right"]["normal_force"])
+    return Trace(times - times[0], disp, normal)
 
 
 def variant(name: str, overrides: Sequence[str] = (), **run: object) -> Scenario:

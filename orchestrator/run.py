@@ -50,6 +50,7 @@ class RunResult:
     contact_loss_s: float = 0.0
     indices: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
+    loop_s: float = 0.0  # time in the step loop (what µs per exchange divide)
 
     @property
     def ok(self) -> bool:
@@ -217,6 +218,7 @@ def execute(options: RunOptions) -> RunResult:
             result = RunResult(scenario, out, 0, n_steps, "completed")
             peak = np.zeros(v.N_DOF)
             loss_steps = 0
+            loop_start = time.perf_counter()
             try:
                 for n in range(n_steps):
                     rec = sim.step(n)
@@ -242,6 +244,7 @@ def execute(options: RunOptions) -> RunResult:
             finally:
                 if hasattr(sim, "close"):
                     sim.close()
+                result.loop_s = time.perf_counter() - loop_start
                 result.wall_s = time.perf_counter() - started
                 result.peaks = _summary_peaks(peak)
                 result.contact_loss_s = loss_steps * step_ns * 1e-9
