@@ -1,0 +1,58 @@
+"""libcosim as the master of the same co-simulation: the same trajectory as ours.
+
+libcosim keeps time in integer nanoseconds like railcosim, but hands each doStep the difference
+of two double time points (e.g. 0.010 − 0.009 = 0.0010000000000000009 s) where railcosim passes
+the exact step. With that one difference reproduced, the trajectories are identical bit for bit.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("libcosimpy")
+
+from orchestrator.compare import trace_from_recording  # noqa: E402
+from orchestrator.libcosim_master import run_libcosim  # noqa: E402
+from orchestrator.run import RunOptions, execute  # noqa: E402
+
+OVERRIDES = ["run.track_length_m=12"]
+
+
+@pytest.fixture(scope="module")
+def libcosim_trace(tmp_path_factory):
+    out = tmp_path_factory.mktemp("libcosim") / "libcosim.mcap"
+    run_libcosim("default", OVERRIDES, out)
+    return trace_from_recording(out)
+
+
+def _ours(tmp_path: Path):
+    out = tmp_path / "ours.mcap"
+    assert execute(RunOptions("default", OVERRIDES, out=out, transport="direct", progress=False)).ok
+    return trace_from_recording(out)
+
+
+def test_libcosim_trajectory_matches_ours_to_round_off(libcosim_trace, tmp_path: Path) -> None:
+    ours = _ours(tmp_path)
+    assert ours.displacement.shape == libcosim_trace.displacement.shape
+    scale = np.abs(ours.displacement).max()
+    assert np.abs(ours.displacement - libcosim_trace.displacement).max() < 1e-8 * scale
+
+
+def test_with_libcosims_step_sizes_the_trajectories_are_identical(libcosim_trace, tmp_path: Path,
+                                                                  monkeypatch) -> None:
+    from vehicle_fmu.runtime import VehicleFMU
+
+    step_ns = 1_000_000
+    exact = VehicleFMU.do_step
+
+    def libcosim_style(self, time_s: float, step_s: float) -> None:
+        n = round(time_s / step_s)
+        start, end = n * step_ns / 1e9, (n + 1) * step_ns / 1e9
+        exact(self, start, end - start)
+
+    monkeypatch.setattr(VehicleFMU, "do_step", libcosim_style)
+    ours = _ours(tmp_path)
+    np.testing.assert_array_equal(ours.displacement, libcosim_trace.displacement)
