@@ -14,9 +14,9 @@ import pytest
 
 pytest.importorskip("libcosimpy")
 
-from orchestrator.compare import trace_from_recording  # noqa: E402
-from orchestrator.libcosim_master import run_libcosim  # noqa: E402
-from orchestrator.run import RunOptions, execute  # noqa: E402
+from orchestrator.compare import trace_from_recording
+from orchestrator.libcosim_master import run_libcosim
+from orchestrator.run import RunOptions, execute
 
 OVERRIDES = ["run.track_length_m=12"]
 
