@@ -104,11 +104,28 @@ class VehicleFMU:
 
     # raw hot path -------------------------------------------------------------------------
     def _prepare_raw_calls(self) -> None:
-        dll = self._fmu.dll
-        prefix = "fmi3" if self.fmi_version == 3 else "fmi2"
-        self._set_raw = getattr(dll, prefix + ("SetFloat64" if self.fmi_version == 3 else "SetReal"))
-        self._get_raw = getattr(dll, prefix + ("GetFloat64" if self.fmi_version == 3 else "GetReal"))
-        self._step_raw = getattr(dll, prefix + "DoStep")
+        # The per-step functions are bound through PyDLL, which keeps the GIL during the call:
+        # a step takes tens of µs, and releasing the GIL for it lets another Python thread (a
+        # Zenoh callback, a recorder) take it and make the stepping thread wait far longer.
+        dll = ctypes.PyDLL(self._fmu.dll._name)
+        c_p, c_size, c_double, c_bool = ctypes.c_void_p, ctypes.c_size_t, ctypes.c_double, ctypes.c_bool
+        p_vr, p_double = ctypes.POINTER(ctypes.c_uint32), ctypes.POINTER(ctypes.c_double)
+        if self.fmi_version == 3:
+            self._set_raw, self._get_raw = dll.fmi3SetFloat64, dll.fmi3GetFloat64
+            for f in (self._set_raw, self._get_raw):
+                f.argtypes, f.restype = [c_p, p_vr, c_size, p_double, c_size], ctypes.c_int
+            self._step_raw = dll.fmi3DoStep
+            p_bool = ctypes.POINTER(c_bool)
+            self._step_raw.argtypes = [c_p, c_double, c_double, c_bool, p_bool, p_bool, p_bool,
+                                       p_double]
+        else:
+            self._set_raw, self._get_raw = dll.fmi2SetReal, dll.fmi2GetReal
+            for f in (self._set_raw, self._get_raw):
+                f.argtypes, f.restype = [c_p, p_vr, c_size, p_double], ctypes.c_int
+            self._step_raw = dll.fmi2DoStep
+            self._step_raw.argtypes = [c_p, c_double, c_double, ctypes.c_int]
+        self._step_raw.restype = ctypes.c_int
+        self._dll_keepalive = dll
         self._instance = self._fmu.component
         vr_type = ctypes.c_uint32
         self._in_vrs = (vr_type * v.N_INPUTS)(*range(v.VR_INPUT_BASE, v.VR_INPUT_BASE + v.N_INPUTS))
