@@ -118,6 +118,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rows", help="comma-separated subset of rows (default: all)")
     p.set_defaults(func=_cmd_bench)
 
+    p = sub.add_parser("router", help="a Zenoh router for multi-host runs (no zenohd needed)",
+                       description="Host a Zenoh router in this process: track services and runs "
+                                   "on other hosts connect to it (--connect tcp/HOST:7447) and it "
+                                   "routes railcosim/<run_id>/... between them. Ctrl-C stops it.",
+                       epilog="example:\n  railcosim router --listen tcp/0.0.0.0:7447\n"
+                              "  (host A) railcosim track-service --connect tcp/ROUTER:7447\n"
+                              "  (host B) railcosim run default --connect tcp/ROUTER:7447",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    from orchestrator.router import add_arguments as add_router_arguments
+
+    add_router_arguments(p)
+    p.set_defaults(func=_cmd_router)
+
     p = sub.add_parser("track-service", help="serve track irregularities and contact over Zenoh",
                        description="Serve the track irregularities and wheel-rail contact of one "
                                    "or many runs over Eclipse Zenoh (peer mode, multicast "
@@ -183,6 +196,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     result = run_bench(args.scenario, args.overrides, rows, progress=not args.json)
     print(json.dumps(result, indent=2) if args.json else format_table(result))
     return 0
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    from orchestrator.router import main as router_main
+
+    return router_main(args)
 
 
 def _cmd_track_service(args: argparse.Namespace) -> int:

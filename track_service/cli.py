@@ -31,8 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="serve only this run id (repeatable); default: any run under railcosim/*/…",
     )  # fmt: skip
     parser.epilog = (
-        f"Without --listen or --config it listens on {DEFAULT_ENDPOINT} only "
-        "(peer mode, multicast scouting off)."
+        f"Without --listen, --connect or --config it listens on {DEFAULT_ENDPOINT} only "
+        "(peer mode, multicast scouting off); with --connect alone it is a client of that "
+        "router or peer."
     )
 
 
@@ -72,7 +73,9 @@ def listening_on(session: zenoh.Session, config: zenoh.Config) -> list[str]:
 
 def main(args: argparse.Namespace) -> int:
     try:
-        config = config_from_args(args, default_listen=[DEFAULT_ENDPOINT])
+        # connecting to a router or peer needs no listener of its own (and then runs as a client)
+        default_listen = [] if args.connect else [DEFAULT_ENDPOINT]
+        config = config_from_args(args, default_listen=default_listen)
         run_ids = None if not args.run_ids else [keys.validate_run_id(r) for r in args.run_ids]
     except (ZenohConfigError, ValueError) as exc:
         print(f"railcosim track-service: {exc}", file=sys.stderr)

@@ -47,7 +47,8 @@ def build_config(
     """Build a `zenoh.Config`.
 
     `config_file` (any Zenoh JSON5 config) is taken as-is; railcosim's defaults fill only the keys
-    it leaves at Zenoh's built-in values: mode peer, multicast scouting off, listen on
+    it leaves at Zenoh's built-in values: mode peer (client when it only connects, listening
+    nowhere), multicast scouting off, listen on
     `default_listen` (nothing by default: a session in the orchestrator's process needs no
     listener). `listen`/`connect`, when given, replace the endpoint lists of the file.
     """
@@ -59,7 +60,13 @@ def build_config(
     else:
         config = zenoh.Config()
     if _unset(config, "mode"):
-        _insert(config, "mode", "peer", "mode")
+        # A component that only connects (no listener) is a client of whatever it connects to:
+        # through a router, peers would try to reach each other directly and, on hosts that
+        # only reach the router, never see each other's declarations (measured in network
+        # namespaces). A client works against a router and against a listening peer alike.
+        only_connects = bool(connect) and not listen and _unset(config, "listen/endpoints")
+        _insert(config, "mode", "client" if only_connects and not default_listen else "peer",
+                "mode")
     if _unset(config, "scouting/multicast/enabled"):
         _insert(config, "scouting/multicast/enabled", False, "scouting")
     if listen is not None:

@@ -1,0 +1,81 @@
+"""`railcosim router`: a Zenoh router hosted by the Python library (no zenohd binary needed).
+
+Where several track services and runs meet, or components sit on hosts that cannot reach each
+other directly, every component connects to the router (`--connect tcp/ROUTER:7447`) and the
+router forwards the key space between them. Stops cleanly on Ctrl-C or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from track_service.zenoh_config import DEFAULT_PORT, ZenohConfigError, build_config, open_session
+
+DEFAULT_ROUTER_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--listen", action="append", metavar="ENDPOINT",
+                        help=f"endpoint to listen on (repeatable; default {DEFAULT_ROUTER_ENDPOINT};"
+                             " use tcp/0.0.0.0:7447 to accept other hosts)")
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
+                        help="another router to connect to (repeatable)")
+    parser.add_argument("--config", metavar="FILE", help="Zenoh JSON5 configuration file")
+
+
+def router_config(listen: list[str] | None, connect: list[str] | None,
+                  config_file: str | None) -> zenoh.Config:
+    config = build_config(listen, connect, config_file, default_listen=[DEFAULT_ROUTER_ENDPOINT])
+    config.insert_json5("mode", '"router"')
+    return config
+
+
+def serve(config: zenoh.Config, stop: threading.Event,
+          ready: Callable[[list[str]], None] | None = None) -> None:
+    """Run a router session until `stop` is set."""
+    with open_session(config) as session:
+        if ready is not None:
+            ready(_locators(session, config))
+        while not stop.wait(0.1):
+            pass
+
+
+def _locators(session: Any, config: zenoh.Config) -> list[str]:
+    from track_service.cli import listening_on
+
+    return listening_on(session, config)
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        config = router_config(args.listen, args.connect, args.config)
+    except ZenohConfigError as exc:
+        print(f"railcosim router: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def handler(signum: int, frame: object) -> None:
+        stop.set()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    started = time.monotonic()
+    try:
+        serve(config, stop, lambda where: print(
+            f"railcosim router: routing on {', '.join(where) or 'no endpoint'}; Ctrl-C to stop",
+            flush=True))
+    except zenoh.ZError as exc:
+        print(f"railcosim router: cannot start: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+    print(f"railcosim router: stopped after {time.monotonic() - started:.1f} s", flush=True)
+    return 0
