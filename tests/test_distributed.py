@@ -138,7 +138,7 @@ def test_two_hosts_in_network_namespaces_with_a_router_between(in_process: Path,
         with _process(router, "routing", host_r), _process(service, "listening", host_a):
             run = ["ip", "netns", "exec", host_b, sys.executable, "-m", "orchestrator", "run",
                    "mode4-bogie-roll", "--out", str(out), "--quiet", "--connect",
-                   f"tcp/{router_b}:7447", *sum((["--set", o] for o in OVERRIDES), [])]
+                   f"tcp/{router_b}:7447", *(arg for o in OVERRIDES for arg in ("--set", o))]
             t0 = time.monotonic()
             proc = subprocess.run(run, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr + proc.stdout
