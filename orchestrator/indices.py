@@ -178,16 +178,30 @@ class IndexCalculator:
         if static_wheel_load_N is not None:
             self._set_static_load(static_wheel_load_N)
 
-        # views into `values`, written in place
-        self._yq = self.values[_YQ].reshape(N_WHEELSETS, 2)
-        self._dq = self.values[_DQ].reshape(N_WHEELSETS, 2)
-        self._sy = self.values[_SY]
-        self._tracked = self.values[_YQ.start:_SY.stop]
+        self._make_views()
         self._work = np.empty((N_WHEELSETS, 2))
         self._k = 0
         self._wz_history: list[np.ndarray] = []
         self._max = np.full(_SY.stop - _YQ.start, -np.inf)  # running maxima of values[_YQ.._SY]
         self._min_sy = np.full(N_WHEELSETS, np.inf)
+
+    def _make_views(self) -> None:
+        # views into `values`, written in place
+        self._yq = self.values[_YQ].reshape(N_WHEELSETS, 2)
+        self._dq = self.values[_DQ].reshape(N_WHEELSETS, 2)
+        self._sy = self.values[_SY]
+        self._tracked = self.values[_YQ.start:_SY.stop]
+
+    # pickle (the recorder process gets a copy): views would come back as separate arrays
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        for view in ("_yq", "_dq", "_sy", "_tracked"):
+            del state[view]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._make_views()
 
     def _set_static_load(self, q0: np.ndarray) -> None:
         q0 = np.array(q0, dtype=float)
