@@ -3,11 +3,14 @@
 One file, JSON messages with `jsonschema` schemas (one schema record per message type), log_time
 = publish_time = simulation time in integer ns (epoch = simulation start), zstd chunks, summary,
 statistics and all indexes. The file is written as `<path>.part` and renamed to `<path>` by
-`close()`; `flush()` of the writer every `flush_every_s` of simulated time bounds what a killed
-run loses, and `recover()` turns such a `.part` file into a valid indexed MCAP.
+`close()`; a flush every `flush_every_s` of simulated time bounds what a killed run loses, and
+`recover()` turns such a `.part` file into a valid indexed MCAP.
 
-Per step, every number is formatted once (jsontemplate), the 19 messages go into the open chunk
-in one write (mcap_batch), and chunk compression runs on a worker thread (write_thread).
+Where the work happens: by default in a recorder process (recorder_client, recorder_process): the
+stepping process checks each step and copies its raw numbers into a shared-memory ring
+(step_ring); the recorder process computes the indices, formats, compresses and writes
+(mcap_run). `process=False` runs the same engine on a worker thread of this process,
+`background=False` in the caller's thread.
 
 Metadata records (MCAP metadata maps are str → str):
   versions   the given str → str map as it is;
@@ -19,10 +22,11 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from types import TracebackType
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
 import orjson
@@ -31,37 +35,22 @@ from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
-from orchestrator import schemas
-from orchestrator.indices import SIDES, IndexCalculator
-from orchestrator.jsontemplate import JsonTemplate, Slot, merge, nest, number_tokens
-from orchestrator.mcap_batch import StepAppender
-from orchestrator.scene import (
-    DEFAULT_GEOMETRY,
-    N_FRAMES,
-    SceneGeometry,
-    VehicleFrames,
-    frame_transforms_skeleton,
-    scene_update_skeleton,
+from orchestrator.indices import IndexCalculator
+from orchestrator.mcap_run import (
+    MESSAGES_PER_STEP,
+    N_OUTPUTS,
+    McapRun,
+    RunConfig,
+    RunReport,
+    json_metadata,
 )
-from orchestrator.write_thread import SyncSink, ThreadSink
+from orchestrator.recorder_client import DEFAULT_SLOTS, RecorderProcess
+from orchestrator.scene import DEFAULT_GEOMETRY, SceneGeometry
 from track_service.result import ContactResult
 
-N_OUTPUTS = 75
-N_DOF = 25
-BODY_TOPICS = ("carbody", "bogie1", "bogie2")
-WHEELSETS = tuple(f"wheelset{w}" for w in range(1, 5))
-DEFAULT_TRACK_LENGTH_M = 300.0
-JSON_METADATA = ("scenario", "modal", "indices", "summary")
+__all__ = ["Recorder", "RecordingStats", "json_metadata", "read_json_metadata", "recover"]
 
-# Layout of the per-step number vector (token i = JSON text of element i), then extra tokens
-_VEH = 0                                   # 75 FMU outputs
-_WHEEL = _VEH + N_OUTPUTS                  # 10 per-wheel fields × (4, 2)
-_GEN = _WHEEL + 10 * 8                     # generalized_force (4, 4)
-_IRR = _GEN + 16                           # irregularity_m (4, 2, 2)
-_TRANS = _IRR + 16                         # frame translations (3, 7)
-_ROT = _TRANS + 3 * N_FRAMES               # frame rotations (4, 7)
-_IDX = _ROT + 4 * N_FRAMES                 # IndexCalculator.values
-_TRUE, _FALSE = b"true", b"false"
+JSON_METADATA = ("scenario", "modal", "indices", "summary")
 
 
 def _package_version() -> str:
@@ -69,17 +58,6 @@ def _package_version() -> str:
         return version("railcosim")
     except PackageNotFoundError:
         return "0+unknown"
-
-
-def _json_text(value: Any) -> str:
-    # anything JSON has no type for (a Path, a set) is recorded as its str(), not an error
-    return orjson.dumps(value, default=str,
-                        option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS).decode()
-
-
-def json_metadata(record: Mapping[str, Any]) -> dict[str, str]:
-    """A dict as an MCAP metadata map: each top-level key → JSON text of its value."""
-    return {str(k): _json_text(v) for k, v in record.items()}
 
 
 def read_json_metadata(path: Path) -> dict[str, dict[str, Any]]:
@@ -93,38 +71,6 @@ def read_json_metadata(path: Path) -> dict[str, dict[str, Any]]:
             else:
                 out[record.name] = data
     return out
-
-
-def _timestamp_token(time_ns: int) -> bytes:
-    sec, nsec = divmod(time_ns, 1_000_000_000)
-    return b'{"sec":%d,"nsec":%d}' % (sec, nsec)
-
-
-def _dof_skeleton(first_dof: int, dofs: Sequence[str]) -> dict[str, Slot]:
-    """Fields of a /vehicle message: displacements, then rates, then accelerations."""
-    fields: dict[str, Slot] = {}
-    for block, suffix in enumerate(("", "_rate", "_accel")):
-        for k, dof in enumerate(dofs):
-            fields[f"{dof}{suffix}"] = Slot(_VEH + block * N_DOF + first_dof + k)
-    return fields
-
-
-def _contact_skeleton(w: int, bool_base: int) -> dict[str, Any]:
-    msg: dict[str, Any] = {}
-    for s, side in enumerate(SIDES):
-        wheel: dict[str, Any] = {name: Slot(_WHEEL + f * 8 + 2 * w + s)
-                                 for f, (name, _, _, _) in enumerate(schemas.WHEEL_FIELDS)}
-        wheel["in_contact"] = Slot(bool_base + 2 * w + s)
-        msg[side] = wheel
-    msg["generalized"] = {name: Slot(_GEN + 4 * w + c)
-                          for c, (name, _) in enumerate(schemas.GENERALIZED_FIELDS)}
-    return msg
-
-
-def _track_skeleton(w: int) -> dict[str, Any]:
-    return {side: {name: Slot(_IRR + 4 * w + 2 * s + c)
-                   for c, (name, _) in enumerate(schemas.IRREGULARITY_FIELDS)}
-            for s, side in enumerate(SIDES)}
 
 
 def _scenario_get(scenario: Mapping[str, Any], dotted: str) -> Any:
@@ -145,6 +91,28 @@ def _default_index_calculator(scenario: Mapping[str, Any]) -> IndexCalculator:
     return IndexCalculator(float(dt), float(speed_kmh) / 3.6)
 
 
+def _check_cosim(cosim: Mapping[str, Any]) -> frozenset[str]:
+    for key, value in cosim.items():
+        if key in ("step", "time") or not isinstance(value, int | float | np.integer | np.floating):
+            raise ValueError(f"/cosim/step field {key!r}={value!r}: expected a number under "
+                             "a name other than 'step' or 'time'")
+    return frozenset(cosim)
+
+
+@dataclass
+class RecordingStats:
+    """What was handed over (counted: close() checks the file has all of it) and what it cost."""
+
+    steps: int  # steps handed over by record_step
+    messages: int
+    ring_full_waits: int  # record_step calls that found the recorder's ring full and waited
+    ring_full_wait_s: float  # the time they waited in all
+    # the recorder process after close (None before, and in-process): peak RSS, CPU time spent
+    # recording (from its start-up, imports excluded, to the end of the file)
+    recorder_peak_rss_mb: float | None
+    recorder_cpu_s: float | None
+
+
 class Recorder:
     """Writes one run to one MCAP file. Use as a context manager or call `close()`."""
 
@@ -163,113 +131,50 @@ class Recorder:
         chunk_size: int = 1024 * 1024,
         fast_append: bool = True,
         background: bool = True,
+        process: bool = True,
+        ring_slots: int = DEFAULT_SLOTS,
     ) -> None:
         """`index_calculator` defaults to one built from scenario run.communication_step_s and
         run.speed_kmh (static wheel loads from the first step). `motion_scale` exaggerates the
-        DOFs in /tf for viewing only. `fast_append=False` forces the public Writer.add_message;
-        `background=False` writes and compresses in the caller's thread instead of a worker."""
+        DOFs in /tf for viewing only. `fast_append=False` forces the public Writer.add_message.
+
+        Where the work runs: `process=True` (default) in a recorder process fed through a ring of
+        `ring_slots` steps; `process=False` on a worker thread of this process; `background=False`
+        all in the caller's thread (the file then grows exactly as the steps come)."""
         self.path = Path(path)
         self.part_path = self.path.with_suffix(self.path.suffix + ".part")
         self.indices = index_calculator or _default_index_calculator(scenario)
-        flush_every_ns = max(1, round(flush_every_s * 1e9))
-        self._frames = VehicleFrames(wheelset_x_m, geometry, motion_scale)
+        if len(wheelset_x_m) != 4:
+            raise ValueError(f"need 4 wheelset positions, got {list(wheelset_x_m)}")
+        config = RunConfig(
+            library=f"railcosim/{_package_version()} {LIBRARY_IDENTIFIER}",
+            metadata=(("scenario", json_metadata(scenario)), ("modal", json_metadata(modal)),
+                      ("versions", {str(k): str(v) for k, v in versions.items()})),
+            index_calculator=self.indices, wheelset_x_m=tuple(map(float, wheelset_x_m)),
+            track_length_m=_scenario_get(scenario, "run.track_length_m"),
+            flush_every_s=flush_every_s, motion_scale=motion_scale, geometry=geometry,
+            chunk_size=chunk_size, fast_append=fast_append, background=background and not process)
         self._closed = False
-        self._message_count = 0
         self._last_time_ns = -1
-        self._cosim_keys: tuple[str, ...] | None = None
-        self._cosim_channel = 0
+        self._cosim_keys: frozenset[str] | None = None
+        self._report: RunReport | None = None
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: BinaryIO = open(self.part_path, "wb")  # noqa: SIM115 (closed in close())
-        try:
-            self._writer = Writer(self._file, chunk_size=chunk_size,
-                                  compression=CompressionType.ZSTD, index_types=IndexType.ALL,
-                                  use_chunking=True, use_statistics=True, use_summary_offsets=True)
-            self._writer.start(profile="", library=f"railcosim/{_package_version()} {LIBRARY_IDENTIFIER}")
-            self._writer.add_metadata("scenario", json_metadata(scenario))
-            self._writer.add_metadata("modal", json_metadata(modal))
-            self._writer.add_metadata("versions", {str(k): str(v) for k, v in versions.items()})
-            self._setup_channels(_scenario_get(scenario, "run.track_length_m"), geometry)
-            self._writer.flush()  # header and metadata reach the file before the first step
-            appender = StepAppender(self._writer, fast=fast_append)
-            self.fast_append = appender.fast
-            self._sink: SyncSink | ThreadSink = (
-                ThreadSink(self._writer, appender, flush_every_ns) if background
-                else SyncSink(self._writer, appender, flush_every_ns))
-        except BaseException:
-            self._file.close()
-            raise
-
-    # -- setup -----------------------------------------------------------------------------
-
-    def _schema(self, schema: Mapping[str, Any]) -> int:
-        return self._writer.register_schema(name=schema["title"], encoding="jsonschema",
-                                            data=schemas.schema_bytes(schema))
-
-    def _channel(self, topic: str, schema_id: int, **metadata: str) -> int:
-        return self._writer.register_channel(topic=topic, message_encoding="json",
-                                             schema_id=schema_id, metadata=metadata)
-
-    def _setup_channels(self, track_length_m: float | None, geometry: SceneGeometry) -> None:
-        n_numbers = _IDX + len(self.indices.values)
-        ts_slot = n_numbers
-        bool_base = n_numbers + 1
-        self._n_numbers = n_numbers
-        self._vec = np.zeros(n_numbers)
-
-        body_id = self._schema(schemas.vehicle_body_schema())
-        wheelset_id = self._schema(schemas.vehicle_wheelset_schema())
-        contact_id = self._schema(schemas.contact_schema())
-        track_id = self._schema(schemas.track_irregularity_schema())
-        indices_id = self._schema(schemas.indices_schema())
-        tf_id = self._schema(schemas.foxglove_schema(schemas.FRAME_TRANSFORMS))
-        scene_id = self._schema(schemas.foxglove_schema(schemas.SCENE_UPDATE))
-
-        channels: list[int] = []
-        templates: list[JsonTemplate] = []
-
-        def add(topic: str, schema_id: int, skeleton: Mapping[str, Any], **meta: str) -> None:
-            channels.append(self._channel(topic, schema_id, **meta))
-            templates.append(JsonTemplate(skeleton))
-
-        for b, body in enumerate(BODY_TOPICS):
-            add(f"/vehicle/{body}", body_id, _dof_skeleton(3 * b, schemas.BODY_DOFS))
-        for w, ws in enumerate(WHEELSETS):
-            add(f"/vehicle/{ws}", wheelset_id, _dof_skeleton(9 + 4 * w, schemas.WHEELSET_DOFS),
-                x_m=repr(float(self._frames.x_offset_m[3 + w])))
-        for w, ws in enumerate(WHEELSETS):
-            add(f"/contact/{ws}", contact_id, _contact_skeleton(w, bool_base))
-        for w, ws in enumerate(WHEELSETS):
-            add(f"/track/{ws}", track_id, _track_skeleton(w))
-        index_paths = schemas.indices_paths()
-        n_values = len(self.indices.values)
-        index_slots = [Slot(_IDX + i) for i in range(n_values)]
-        add("/indices", indices_id,
-            merge(nest(index_paths[:n_values], index_slots), self.indices.constants()))
-        add("/tf", tf_id, frame_transforms_skeleton(_TRANS, _ROT, ts_slot))
-        length = DEFAULT_TRACK_LENGTH_M if track_length_m is None else float(track_length_m)
-        add("/scene", scene_id, scene_update_skeleton(ts_slot, length, geometry))
-        self._topics = list(zip(channels, templates, strict=True))
-
-    def _setup_cosim(self, cosim: Mapping[str, float | int]) -> None:
-        for key, value in cosim.items():
-            if key in ("step", "time") or not isinstance(value, int | float | np.integer | np.floating):
-                raise ValueError(f"/cosim/step field {key!r}={value!r}: expected a number under "
-                                 "a name other than 'step' or 'time'")
-        self._cosim_keys = tuple(cosim)
-        self._cosim_keyset = frozenset(cosim)
-        schema_id = self._schema(schemas.cosim_step_schema(self._cosim_keys))
-        self._cosim_channel = self._channel("/cosim/step", schema_id)
+        file = open(self.part_path, "wb")  # noqa: SIM115 (the engine owns and closes it)
+        self._engine: McapRun | RecorderProcess = (
+            RecorderProcess(file, config, ring_slots) if background and process
+            else McapRun(file, config))
+        self.fast_append = self._engine.fast_append
 
     # -- per step --------------------------------------------------------------------------
 
     def record_step(self, step: int, time_ns: int, vehicle_outputs: np.ndarray,
                     contact: ContactResult, cosim: dict[str, float | int], *,
                     track_position_m: float | None = None) -> None:
-        """Write every topic for step `step` at simulation time `time_ns` (ns since the start).
+        """Record every topic for step `step` at simulation time `time_ns` (ns since the start).
 
         `track_position_m` is the car body centre's position along the track (x of the frames in
-        /tf); None means speed × time.
+        /tf); None means speed × time. Every check happens here, before the step is handed over.
         """
         if self._closed:
             raise RuntimeError("record_step after close()")
@@ -279,69 +184,71 @@ class Recorder:
         if outputs.shape != (N_OUTPUTS,):
             raise ValueError(f"vehicle_outputs must have shape (75,), got {outputs.shape}")
         if self._cosim_keys is None:
-            # registers a schema and channel in the caller's thread: safe, because the writer
-            # thread gets its first batch only after this step
-            self._setup_cosim(cosim)
-        elif cosim.keys() != self._cosim_keyset:
-            raise ValueError(f"/cosim/step keys changed: expected {sorted(self._cosim_keyset)}, "
+            self._cosim_keys = _check_cosim(cosim)
+        elif cosim.keys() != self._cosim_keys:
+            raise ValueError(f"/cosim/step keys changed: expected {sorted(self._cosim_keys)}, "
                              f"got {sorted(cosim)}")
         if track_position_m is None:
             track_position_m = self.indices.speed_mps * time_ns * 1e-9
-
-        self.indices.step(outputs, contact)
-        self._frames.update(outputs, track_position_m)
-        c = contact
-        np.concatenate((  # axis=None flattens each array: no per-array ravel()
-            outputs,
-            c.normal_force_N, c.longitudinal_force_N, c.lateral_force_N, c.spin_moment_Nm,
-            c.creepage_longitudinal, c.creepage_lateral, c.creepage_spin_per_m, c.semi_axis_a_m,
-            c.semi_axis_b_m, c.saturation, c.generalized_force, c.irregularity_m,
-            self._frames.values, self.indices.values,
-        ), axis=None, out=self._vec)
-        tokens = number_tokens(self._vec)
-        tokens.append(_timestamp_token(time_ns))
-        tokens.extend([_TRUE if b else _FALSE for b in c.in_contact.ravel().tolist()])
-
-        messages = [(cid, tpl.fill(tokens)) for cid, tpl in self._topics]
-        cosim_msg = {"step": step, "time": time_ns * 1e-9, **cosim}
-        messages.append((self._cosim_channel,
-                         orjson.dumps(cosim_msg, option=orjson.OPT_SERIALIZE_NUMPY)))
-        self._sink.append(time_ns, step & 0xFFFFFFFF, messages)  # flushes every flush_every_s
-        self._message_count += len(messages)
+        # the one message formatted here: a few numbers, and exact for any numeric type
+        cosim_json = orjson.dumps({"step": step, "time": time_ns * 1e-9, **cosim},
+                                  option=orjson.OPT_SERIALIZE_NUMPY)
+        self._engine.write(step, time_ns, outputs, contact, cosim_json, float(track_position_m))
         self._last_time_ns = time_ns
 
     # -- end -------------------------------------------------------------------------------
 
     @property
     def message_count(self) -> int:
-        return self._message_count
+        return self._engine.message_count
 
     @property
     def closed(self) -> bool:
         return self._closed
 
+    @property
+    def recorder_pid(self) -> int | None:
+        """The recorder process's pid (None when the recording runs in this process)."""
+        return self._engine.pid if isinstance(self._engine, RecorderProcess) else None
+
+    @property
+    def stats(self) -> RecordingStats:
+        engine, report = self._engine, self._report
+        if not isinstance(engine, RecorderProcess):  # in-process: nothing apart to report
+            return RecordingStats(engine.steps_handed_over, engine.message_count, 0, 0.0, None,
+                                  None)
+        return RecordingStats(engine.steps_handed_over, engine.message_count, engine.full_waits,
+                              engine.full_wait_s, None if report is None else report.peak_rss_mb,
+                              None if report is None else report.cpu_s)
+
+    def indices_summary(self) -> dict[str, Any]:
+        """The index summary (maxima and verdicts) over every step recorded so far."""
+        if isinstance(self._engine, RecorderProcess) and not self._closed:
+            return self._engine.indices_summary()
+        return self.indices.summary()  # in-process, or the recorder's final state after close
+
     def flush(self) -> None:
         """Close the open chunk and hand everything recorded so far to the OS (no fsync)."""
         if not self._closed:
-            self._sink.flush()
+            self._engine.flush()
 
     def close(self, summary: dict | None = None) -> None:
         """Write the index summary (and `summary` if given), finish the file, rename .part → path.
 
-        Idempotent: later calls do nothing. If the writer thread failed, the error is raised and
-        the `.part` file is left for `recover()`.
+        Checks that the file holds every step handed over. Idempotent: later calls do nothing.
+        If the recording failed, the error is raised and the `.part` file is left for
+        `recover()`.
         """
         if self._closed:
             return
         self._closed = True
-        try:
-            self._sink.close()
-            self._writer.add_metadata("indices", json_metadata(self.indices.summary()))
-            if summary is not None:
-                self._writer.add_metadata("summary", json_metadata(summary))
-            self._writer.finish()
-        finally:
-            self._file.close()
+        report = self._engine.finish(summary)
+        handed = self._engine.steps_handed_over
+        if report.steps != handed or report.messages != handed * MESSAGES_PER_STEP:
+            raise RuntimeError(f"the recording holds {report.steps} steps ({report.messages} "
+                               f"messages) of the {handed} handed over; {self.part_path} kept")
+        self._report = report
+        self.indices = report.indices  # the recorder's, with every step in it
         os.replace(self.part_path, self.path)
 
     def __enter__(self) -> Recorder:
@@ -351,6 +258,7 @@ class Recorder:
                  tb: TracebackType | None) -> None:
         # an aborted run still leaves a valid file, marked as such
         self.close(None if exc is None else {"status": "aborted", "error": repr(exc)})
+
 
 
 def recover(path_part: Path, out: Path) -> int:

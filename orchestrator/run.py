@@ -275,7 +275,8 @@ def make_simulator(scenario: Scenario, fmu: VehicleFMU, source: Any, M: np.ndarr
 
 
 def _indices_summary(recorder: Any) -> dict[str, Any]:
-    return dict(recorder.indices.summary())
+    # the recorder process holds the indices: ask it (every step handed over is in them)
+    return dict(recorder.indices_summary())
 
 
 def summary_dict(result: RunResult) -> dict[str, Any]:

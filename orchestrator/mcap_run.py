@@ -1,0 +1,291 @@
+"""One run's MCAP file: schemas, channels, message templates and the per-step formatting.
+
+The engine behind `orchestrator.recording.Recorder`. It runs in the recorder process
+(`orchestrator.recorder_process`) or, with `Recorder(process=False)`, in the caller's process.
+It checks nothing per step (the Recorder checks every step before handing it over) and does not
+rename the `.part` file (the Recorder does, once the file is finished).
+
+Per step, every number is formatted once (jsontemplate), the 19 messages go into the open chunk
+in one write (mcap_batch), and the sink (write_thread) appends and flushes every flush interval.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import resource
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, BinaryIO
+
+import numpy as np
+import orjson
+from mcap.writer import CompressionType, IndexType, Writer
+
+from orchestrator import schemas
+from orchestrator.indices import SIDES, IndexCalculator
+from orchestrator.jsontemplate import JsonTemplate, Slot, merge, nest, number_tokens
+from orchestrator.mcap_batch import StepAppender
+from orchestrator.scene import (
+    DEFAULT_GEOMETRY,
+    N_FRAMES,
+    SceneGeometry,
+    VehicleFrames,
+    frame_transforms_skeleton,
+    scene_update_skeleton,
+)
+from orchestrator.write_thread import SyncSink, ThreadSink
+from track_service.result import ContactResult
+
+N_OUTPUTS = 75
+N_DOF = 25
+BODY_TOPICS = ("carbody", "bogie1", "bogie2")
+WHEELSETS = tuple(f"wheelset{w}" for w in range(1, 5))
+DEFAULT_TRACK_LENGTH_M = 300.0
+MESSAGES_PER_STEP = len(BODY_TOPICS) + 3 * len(WHEELSETS) + 4  # + /cosim/step /indices /tf /scene
+
+# Layout of the per-step number vector (token i = JSON text of element i), then extra tokens
+_VEH = 0                                   # 75 FMU outputs
+_WHEEL = _VEH + N_OUTPUTS                  # 10 per-wheel fields × (4, 2)
+_GEN = _WHEEL + 10 * 8                     # generalized_force (4, 4)
+_IRR = _GEN + 16                           # irregularity_m (4, 2, 2)
+_TRANS = _IRR + 16                         # frame translations (3, 7)
+_ROT = _TRANS + 3 * N_FRAMES               # frame rotations (4, 7)
+_IDX = _ROT + 4 * N_FRAMES                 # IndexCalculator.values
+_TRUE, _FALSE = b"true", b"false"
+
+
+@dataclass
+class RunConfig:
+    """Everything the engine needs, prepared by the Recorder (picklable: sent to the process)."""
+
+    library: str
+    metadata: Sequence[tuple[str, dict[str, str]]]  # written after the header, in this order
+    index_calculator: IndexCalculator
+    wheelset_x_m: Sequence[float] = (8.8, 6.2, -6.2, -8.8)
+    track_length_m: float | None = None
+    flush_every_s: float = 1.0
+    motion_scale: float = 1.0
+    geometry: SceneGeometry = DEFAULT_GEOMETRY
+    chunk_size: int = 1024 * 1024
+    fast_append: bool = True
+    background: bool = False  # compress on a worker thread (only used in the caller's process)
+
+
+@dataclass
+class RunReport:
+    """What `finish` reports: the counts close() verifies, the final indices, the cost."""
+
+    steps: int
+    messages: int
+    indices: IndexCalculator
+    peak_rss_mb: float  # of the process that wrote the file
+    cpu_s: float  # CPU time of that process (all threads) from the engine's start to the end
+
+
+def json_text(value: Any) -> str:
+    # anything JSON has no type for (a Path, a set) is recorded as its str(), not an error
+    return orjson.dumps(value, default=str,
+                        option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS).decode()
+
+
+def json_metadata(record: Mapping[str, Any]) -> dict[str, str]:
+    """A dict as an MCAP metadata map: each top-level key → JSON text of its value."""
+    return {str(k): json_text(v) for k, v in record.items()}
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process image (VmHWM: ru_maxrss would count the parent's
+    memory at fork time too)."""
+    with contextlib.suppress(OSError), open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: kB
+
+
+def _timestamp_token(time_ns: int) -> bytes:
+    sec, nsec = divmod(time_ns, 1_000_000_000)
+    return b'{"sec":%d,"nsec":%d}' % (sec, nsec)
+
+
+def _dof_skeleton(first_dof: int, dofs: Sequence[str]) -> dict[str, Slot]:
+    """Fields of a /vehicle message: displacements, then rates, then accelerations."""
+    fields: dict[str, Slot] = {}
+    for block, suffix in enumerate(("", "_rate", "_accel")):
+        for k, dof in enumerate(dofs):
+            fields[f"{dof}{suffix}"] = Slot(_VEH + block * N_DOF + first_dof + k)
+    return fields
+
+
+def _contact_skeleton(w: int, bool_base: int) -> dict[str, Any]:
+    msg: dict[str, Any] = {}
+    for s, side in enumerate(SIDES):
+        wheel: dict[str, Any] = {name: Slot(_WHEEL + f * 8 + 2 * w + s)
+                                 for f, (name, _, _, _) in enumerate(schemas.WHEEL_FIELDS)}
+        wheel["in_contact"] = Slot(bool_base + 2 * w + s)
+        msg[side] = wheel
+    msg["generalized"] = {name: Slot(_GEN + 4 * w + c)
+                          for c, (name, _) in enumerate(schemas.GENERALIZED_FIELDS)}
+    return msg
+
+
+def _track_skeleton(w: int) -> dict[str, Any]:
+    return {side: {name: Slot(_IRR + 4 * w + 2 * s + c)
+                   for c, (name, _) in enumerate(schemas.IRREGULARITY_FIELDS)}
+            for s, side in enumerate(SIDES)}
+
+
+class McapRun:
+    """Writes the steps of one run into an open `.part` file; `finish` completes the file."""
+
+    def __init__(self, file: BinaryIO, config: RunConfig) -> None:
+        """Writes the header, the metadata and every schema and channel but /cosim/step's (its
+        fields come with the first step), and hands them to the OS before the first step."""
+        self._file = file
+        self.indices = config.index_calculator
+        self._frames = VehicleFrames(config.wheelset_x_m, config.geometry, config.motion_scale)
+        self._steps = 0
+        self._message_count = 0
+        self._cosim_channel: int | None = None
+        try:
+            self._writer = Writer(file, chunk_size=config.chunk_size,
+                                  compression=CompressionType.ZSTD, index_types=IndexType.ALL,
+                                  use_chunking=True, use_statistics=True, use_summary_offsets=True)
+            self._writer.start(profile="", library=config.library)
+            for name, data in config.metadata:
+                self._writer.add_metadata(name, data)
+            self._setup_channels(config.track_length_m, config.geometry)
+            self._writer.flush()  # header and metadata reach the file before the first step
+            appender = StepAppender(self._writer, fast=config.fast_append)
+            self.fast_append = appender.fast
+            flush_every_ns = max(1, round(config.flush_every_s * 1e9))
+            self._sink: SyncSink | ThreadSink = (
+                ThreadSink(self._writer, appender, flush_every_ns) if config.background
+                else SyncSink(self._writer, appender, flush_every_ns))
+        except BaseException:
+            file.close()
+            raise
+        self._cpu_start = time.process_time()
+
+    # -- setup -----------------------------------------------------------------------------
+
+    def _schema(self, schema: Mapping[str, Any]) -> int:
+        return self._writer.register_schema(name=schema["title"], encoding="jsonschema",
+                                            data=schemas.schema_bytes(schema))
+
+    def _channel(self, topic: str, schema_id: int, **metadata: str) -> int:
+        return self._writer.register_channel(topic=topic, message_encoding="json",
+                                             schema_id=schema_id, metadata=metadata)
+
+    def _setup_channels(self, track_length_m: float | None, geometry: SceneGeometry) -> None:
+        n_numbers = _IDX + len(self.indices.values)
+        ts_slot = n_numbers
+        bool_base = n_numbers + 1
+        self._vec = np.zeros(n_numbers)
+
+        body_id = self._schema(schemas.vehicle_body_schema())
+        wheelset_id = self._schema(schemas.vehicle_wheelset_schema())
+        contact_id = self._schema(schemas.contact_schema())
+        track_id = self._schema(schemas.track_irregularity_schema())
+        indices_id = self._schema(schemas.indices_schema())
+        tf_id = self._schema(schemas.foxglove_schema(schemas.FRAME_TRANSFORMS))
+        scene_id = self._schema(schemas.foxglove_schema(schemas.SCENE_UPDATE))
+
+        channels: list[int] = []
+        templates: list[JsonTemplate] = []
+
+        def add(topic: str, schema_id: int, skeleton: Mapping[str, Any], **meta: str) -> None:
+            channels.append(self._channel(topic, schema_id, **meta))
+            templates.append(JsonTemplate(skeleton))
+
+        for b, body in enumerate(BODY_TOPICS):
+            add(f"/vehicle/{body}", body_id, _dof_skeleton(3 * b, schemas.BODY_DOFS))
+        for w, ws in enumerate(WHEELSETS):
+            add(f"/vehicle/{ws}", wheelset_id, _dof_skeleton(9 + 4 * w, schemas.WHEELSET_DOFS),
+                x_m=repr(float(self._frames.x_offset_m[3 + w])))
+        for w, ws in enumerate(WHEELSETS):
+            add(f"/contact/{ws}", contact_id, _contact_skeleton(w, bool_base))
+        for w, ws in enumerate(WHEELSETS):
+            add(f"/track/{ws}", track_id, _track_skeleton(w))
+        index_paths = schemas.indices_paths()
+        n_values = len(self.indices.values)
+        index_slots = [Slot(_IDX + i) for i in range(n_values)]
+        add("/indices", indices_id,
+            merge(nest(index_paths[:n_values], index_slots), self.indices.constants()))
+        add("/tf", tf_id, frame_transforms_skeleton(_TRANS, _ROT, ts_slot))
+        length = DEFAULT_TRACK_LENGTH_M if track_length_m is None else float(track_length_m)
+        add("/scene", scene_id, scene_update_skeleton(ts_slot, length, geometry))
+        self._topics = list(zip(channels, templates, strict=True))
+
+    def _setup_cosim(self, cosim_json: bytes) -> int:
+        # the fields of /cosim/step are the first step's keys after "step" and "time"
+        keys = tuple(orjson.loads(cosim_json))[2:]
+        schema_id = self._schema(schemas.cosim_step_schema(keys))
+        self._cosim_channel = self._channel("/cosim/step", schema_id)
+        return self._cosim_channel
+
+    # -- per step --------------------------------------------------------------------------
+
+    def write(self, step: int, time_ns: int, outputs: np.ndarray, contact: ContactResult,
+              cosim_json: bytes, track_position_m: float) -> None:
+        """Every topic of one step; `cosim_json` is the /cosim/step message, already encoded."""
+        cosim_channel = self._cosim_channel
+        if cosim_channel is None:
+            # registers a schema and channel before the sink sees any step: safe with the thread
+            cosim_channel = self._setup_cosim(cosim_json)
+        self.indices.step(outputs, contact)
+        self._frames.update(outputs, track_position_m)
+        c = contact
+        np.concatenate((  # axis=None flattens each array: no per-array ravel()
+            outputs,
+            c.normal_force_N, c.longitudinal_force_N, c.lateral_force_N, c.spin_moment_Nm,
+            c.creepage_longitudinal, c.creepage_lateral, c.creepage_spin_per_m, c.semi_axis_a_m,
+            c.semi_axis_b_m, c.saturation, c.generalized_force, c.irregularity_m,
+            self._frames.values, self.indices.values,
+        ), axis=None, out=self._vec)
+        tokens = number_tokens(self._vec)
+        tokens.append(_timestamp_token(time_ns))
+        tokens.extend([_TRUE if b else _FALSE for b in c.in_contact.ravel().tolist()])
+
+        messages = [(cid, tpl.fill(tokens)) for cid, tpl in self._topics]
+        messages.append((cosim_channel, cosim_json))
+        self._sink.append(time_ns, step & 0xFFFFFFFF, messages)  # flushes every flush_every_s
+        self._message_count += len(messages)
+        self._steps += 1
+
+    # -- end -------------------------------------------------------------------------------
+
+    @property
+    def steps(self) -> int:
+        return self._steps
+
+    @property
+    def steps_handed_over(self) -> int:
+        return self._steps  # in-process, a step is written when it is handed over
+
+    @property
+    def message_count(self) -> int:
+        return self._message_count
+
+    def flush(self) -> None:
+        """Close the open chunk and hand everything written so far to the OS (no fsync)."""
+        self._sink.flush()
+
+    def finish(self, summary: Mapping[str, Any] | None) -> RunReport:
+        """Index summary (and `summary`) as metadata, then Data End, summary section, footer."""
+        try:
+            self._sink.close()
+            self._writer.add_metadata("indices", json_metadata(self.indices.summary()))
+            if summary is not None:
+                self._writer.add_metadata("summary", json_metadata(summary))
+            self._writer.finish()
+        finally:
+            self._file.close()
+        return RunReport(self._steps, self._message_count, self.indices, peak_rss_mb(),
+                         time.process_time() - self._cpu_start)
+
+    def abandon(self) -> None:
+        """Stop after a failure: close the file as it is (its completed chunks stay readable)."""
+        with contextlib.suppress(OSError):
+            self._file.close()

@@ -1,0 +1,213 @@
+"""The stepping process's handle on its recorder process (orchestrator.recorder_process).
+
+`write` copies a step into the shared-memory ring and returns (~10 µs); the recorder process
+does the indices, the formatting, the compression and the file. Commands (flush, index summary,
+close) go through a pipe and wait for the answer. A failure of the recorder process (an
+exception, or its death) is raised by the next `write` (at once for an exception, flagged in the
+ring header; for a death as soon as the ring is full) and by every later call.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import weakref
+from collections.abc import Mapping
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+
+from orchestrator.mcap_run import MESSAGES_PER_STEP, RunConfig, RunReport
+from orchestrator.step_ring import RingWriter
+from track_service.result import ContactResult
+
+DEFAULT_SLOTS = 256  # ~1 MB; at 0.5 ms per step the recorder may fall 0.13 s behind unnoticed
+START_TIMEOUT_S = 60.0
+EXIT_TIMEOUT_S = 30.0
+
+
+class RecorderError(RuntimeError):
+    """The recorder process failed; `__cause__` carries its traceback when it sent one."""
+
+
+class RecorderProcessError(Exception):
+    def __str__(self) -> str:
+        return f"\n\nthe recorder process's traceback:\n{self.args[0]}"
+
+
+def _child_env() -> dict[str, str]:
+    # the child imports the same orchestrator package as this process
+    root = str(Path(__file__).resolve().parents[1])
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+    return env
+
+
+def _hang_up(ctrl: Connection, reply: Connection) -> None:
+    # an unclosed Recorder: EOF tells the process to finish what it has as a .part file
+    ctrl.close()
+    reply.close()
+
+
+class RecorderProcess:
+    """Starts the recorder process on `file` (an open `.part` file, handed over and closed here)."""
+
+    def __init__(self, file: BinaryIO, config: RunConfig, n_slots: int = DEFAULT_SLOTS) -> None:
+        self._ring = RingWriter(n_slots)
+        ctrl_r, ctrl_w = os.pipe()
+        reply_r, reply_w = os.pipe()
+        fds = (ctrl_r, reply_w, self._ring.fd, file.fileno())
+        try:
+            # its own process group: a Ctrl-C on the terminal does not reach it (it ignores
+            # SIGINT too); it ends when the run closes the recording or goes away
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "orchestrator.recorder_process", *map(str, fds),
+                 str(n_slots)],
+                pass_fds=fds, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                env=_child_env(), process_group=0)
+        except BaseException:
+            for fd in (ctrl_w, reply_r):
+                os.close(fd)
+            self._ring.close()
+            raise
+        finally:
+            for fd in (ctrl_r, reply_w):
+                os.close(fd)
+            self._ring.close_fd()
+            file.close()  # the child has its own descriptor; nothing was written here
+        self._ctrl = Connection(ctrl_w, readable=False)
+        self._reply = Connection(reply_r, writable=False)
+        self._finalizer = weakref.finalize(self, _hang_up, self._ctrl, self._reply)
+        self._error: tuple[str, str | None] | None = None  # message, remote traceback
+        self._report: RunReport | None = None
+        self._handed: int | None = None  # the ring's count, kept when the ring is unmapped
+        try:
+            self._send(("init", config))
+            if not self._reply.poll(START_TIMEOUT_S):
+                self._fail(f"the recorder process did not start within {START_TIMEOUT_S:g} s")
+            self.fast_append = bool(self._receive("ready")["fast_append"])
+        except BaseException:
+            self._shutdown()
+            raise
+
+    @property
+    def pid(self) -> int:
+        return self._proc.pid
+
+    # -- per step --------------------------------------------------------------------------
+
+    def write(self, step: int, time_ns: int, outputs: np.ndarray, contact: ContactResult,
+              cosim_json: bytes, track_position_m: float) -> None:
+        if self._error is not None or self._ring.failed:
+            self._raise()
+        self._ring.put(step, time_ns, track_position_m, outputs, contact, cosim_json,
+                       self._check_alive)
+
+    def _check_alive(self) -> None:
+        # while the ring is full: anything on the reply pipe now is an error or EOF
+        if self._ring.failed or self._reply.poll():
+            self._raise()
+
+    # -- counts ----------------------------------------------------------------------------
+
+    @property
+    def steps_handed_over(self) -> int:
+        return self._ring.written if self._handed is None else self._handed
+
+    @property
+    def message_count(self) -> int:
+        if self._report is not None:
+            return self._report.messages
+        return self.steps_handed_over * MESSAGES_PER_STEP
+
+    @property
+    def full_waits(self) -> int:
+        return self._ring.full_waits
+
+    @property
+    def full_wait_s(self) -> float:
+        return self._ring.full_wait_s
+
+    # -- commands --------------------------------------------------------------------------
+
+    def flush(self) -> None:
+        self._request(("flush",), "ok")
+
+    def indices_summary(self) -> dict[str, Any]:
+        return self._request(("summary",), "summary")
+
+    def finish(self, summary: Mapping[str, Any] | None) -> RunReport:
+        """Every step written, the file finished (not renamed), the process ended."""
+        try:
+            report = self._request(("close", None if summary is None else dict(summary)), "closed")
+        finally:
+            self._shutdown()
+        self._report = report
+        return report
+
+    def abandon(self) -> None:
+        self._shutdown()
+
+    # -- plumbing --------------------------------------------------------------------------
+
+    def _request(self, command: tuple[Any, ...], expect: str) -> Any:
+        if self._error is not None:
+            self._raise()
+        self._send(command)
+        return self._receive(expect)
+
+    def _send(self, message: tuple[Any, ...]) -> None:
+        try:
+            self._ctrl.send(message)
+        except OSError:
+            self._died()
+            self._raise()
+
+    def _receive(self, expect: str) -> Any:
+        if self._error is None:
+            try:
+                kind, value = self._reply.recv()
+            except (EOFError, OSError):
+                self._died()
+            else:
+                if kind == expect:
+                    return value
+                if kind == "error":
+                    self._fail(str(value).strip().splitlines()[-1], str(value))
+                else:
+                    self._fail(f"unexpected reply {kind!r} from the recorder process")
+        self._raise()
+
+    def _died(self) -> None:
+        try:
+            code = self._proc.wait(EXIT_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            code = None
+        self._fail(f"the recorder process ended unexpectedly (exit code {code})")
+
+    def _fail(self, message: str, remote_traceback: str | None = None) -> None:
+        if self._error is None:
+            self._error = (message, remote_traceback)
+
+    def _raise(self) -> Any:
+        if self._error is None:  # flagged in the ring, or seen on the pipe: read what it is
+            self._receive("error report")  # never the expected reply: records the failure
+        assert self._error is not None
+        message, remote = self._error
+        raise RecorderError(f"recording failed: {message}") from (
+            RecorderProcessError(remote) if remote else None)
+
+    def _shutdown(self) -> None:
+        """Hang up and wait for the process; kill it if it does not end."""
+        self._finalizer()
+        try:
+            self._proc.wait(EXIT_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        if self._handed is None:
+            self._handed = self._ring.written
+            self._ring.close()
