@@ -20,6 +20,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 import orjson
+import zstandard
 from mcap.writer import CompressionType, IndexType, Writer
 
 from orchestrator import schemas
@@ -92,6 +93,27 @@ def json_text(value: Any) -> str:
 def json_metadata(record: Mapping[str, Any]) -> dict[str, str]:
     """A dict as an MCAP metadata map: each top-level key → JSON text of its value."""
     return {str(k): json_text(v) for k, v in record.items()}
+
+
+class _ZstdAtLevel:
+    """Stands in for the `zstandard` module inside mcap.writer, which compresses every chunk with
+    `zstandard.compress(data)` (level 3). On these chunks (JSON of float64 text) level 1 takes
+    a third less time and compresses better (7.1 against 6.4 on a 1 MiB chunk of a run)."""
+
+    def __init__(self, level: int) -> None:
+        self.level = level
+
+    def compress(self, data: bytes) -> bytes:
+        return zstandard.ZstdCompressor(level=self.level).compress(data)
+
+
+def use_zstd_level(level: int) -> None:
+    """Compress the chunks of every mcap Writer of this process at `level` (the recorder
+    process calls it: it writes one file; the caller's process keeps mcap's default)."""
+    import mcap.writer
+
+    if getattr(mcap.writer, "zstandard", None) is not None:
+        mcap.writer.zstandard = _ZstdAtLevel(level)  # type: ignore[attr-defined]
 
 
 def peak_rss_mb() -> float:

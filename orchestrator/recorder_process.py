@@ -29,10 +29,11 @@ import traceback
 from multiprocessing.connection import Connection
 from typing import Any
 
-from orchestrator.mcap_run import McapRun, peak_rss_mb
+from orchestrator.mcap_run import McapRun, peak_rss_mb, use_zstd_level
 from orchestrator.step_ring import RingReader
 
-IDLE_S = 0.002  # wait when the ring is empty: a few steps per wake-up, little CPU when idle
+IDLE_S = 0.01  # wait when the ring is empty: ~20 steps per wake-up (warm caches), little idle CPU
+ZSTD_LEVEL = 1  # faster than mcap's default 3 and smaller on these chunks (mcap_run)
 ABORTED = "the stepping process ended without Recorder.close()"
 
 
@@ -136,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     ctrl = Connection(ctrl_fd, writable=False)
     reply = Connection(reply_fd, readable=False)
     parent_pid = os.getppid()
+    use_zstd_level(ZSTD_LEVEL)
     try:
         _, config = ctrl.recv()
         ring = RingReader(ring_fd, n_slots)
