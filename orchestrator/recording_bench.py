@@ -1,10 +1,16 @@
 """Cost of the recording per communication step, on synthetic data (no FMU, no Zenoh).
 
-    .venv/bin/python -m orchestrator.recording_bench [--steps N] [--slow-append]
+    .venv/bin/python -m orchestrator.recording_bench [--steps N] [--pause-us US]
+        [--thread | --sync] [--slow-append]
 
-Measures wall time of `Recorder.record_step` over a run (periodic flushes, chunk compression and
-indexes included; the final `close` is reported apart) and the file size. Not a test: timings
-depend on the machine.
+Where the recording runs: by default in the recorder process (the stepping process only copies
+each step into the shared-memory ring), `--thread` on a worker thread of the stepping process,
+`--sync` all in the caller. `--pause-us` busy-waits that long between steps, as the simulation
+would: with 0 the loop outruns the recorder, so record_step then measures the recorder's
+throughput (the ring is full; waits are counted), with a pause of a real step it measures what a
+step costs the stepping process. Also reported: CPU of the stepping process per step (pause
+excluded) and of the recorder process, peak RSS of both, file size. Not a test: timings depend
+on the machine.
 """
 
 from __future__ import annotations
@@ -54,15 +60,23 @@ def synthetic_step(step: int, dt_s: float = 1e-3) -> tuple[np.ndarray, ContactRe
     return outputs, contact
 
 
-def recording_bench(steps: int = 5000, dt_s: float = 1e-3, speed_mps: float = 60 / 3.6,
-                    fast_append: bool = True, background: bool = True,
-                    directory: Path | None = None) -> dict[str, Any]:
-    """Record `steps` synthetic steps; return µs per record_step and bytes per 1000 steps.
+def _busy(seconds: float) -> None:
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
 
-    us_per_step_*: wall time inside record_step (the simulation loop's cost); us_total_per_step:
-    wall time of all steps plus close (the writer thread drained); cpu_us_per_step: process CPU
-    time (both threads) per step, i.e. what the recording costs the machine.
+
+def recording_bench(steps: int = 5000, dt_s: float = 1e-3, speed_mps: float = 60 / 3.6,
+                    fast_append: bool = True, background: bool = True, process: bool = True,
+                    pause_s: float = 0.0, directory: Path | None = None) -> dict[str, Any]:
+    """Record `steps` synthetic steps; return µs per record_step, CPU, memory, bytes.
+
+    us_per_step_*: wall time inside record_step (the stepping process's cost, waits for a full
+    ring included); us_total_per_step: wall time of all record_steps plus close, pauses
+    excluded; stepping_cpu_us_per_step: CPU time of the stepping process (all its threads) per
+    step, pauses excluded; recorder_cpu_us_per_step: the recorder process's (process mode).
     """
+    from orchestrator.mcap_run import peak_rss_mb
     from orchestrator.recording import Recorder
 
     distinct = min(steps, 1000)  # data made up front, so only the recording is timed
@@ -75,35 +89,46 @@ def recording_bench(steps: int = 5000, dt_s: float = 1e-3, speed_mps: float = 60
         path = Path(tmp) / "bench.mcap"
         calc = IndexCalculator(dt_s, speed_mps, np.full((4, 2), STATIC_WHEEL_LOAD_N))
         rec = Recorder(path, scenario=scenario, modal={"modes": []}, versions={"bench": "1"},
-                       index_calculator=calc, fast_append=fast_append, background=background)
+                       index_calculator=calc, fast_append=fast_append, background=background,
+                       process=process)
         per_step = np.empty(steps)
-        clock = time.perf_counter_ns
-        start = clock()
-        cpu_start = time.process_time_ns()
+        clock, cpu = time.perf_counter_ns, time.process_time_ns
+        pause_cpu_ns = 0
+        cpu_start = cpu()
         for k in range(steps):
             outputs, contact = data[k % distinct]
             t0 = clock()
             rec.record_step(k, (k + 1) * round(dt_s * 1e9), outputs, contact, cosim,
                             track_position_m=speed_mps * k * dt_s)
             per_step[k] = clock() - t0
-        loop_ns = clock() - start
+            if pause_s:
+                c0 = cpu()
+                _busy(pause_s)
+                pause_cpu_ns += cpu() - c0
         t0 = clock()
         rec.close({"bench": True})
         close_ns = clock() - t0
-        cpu_ns = time.process_time_ns() - cpu_start
+        cpu_ns = cpu() - cpu_start - pause_cpu_ns
         size = path.stat().st_size
-        messages = rec.message_count
+        stats = rec.stats
     return {
         "steps": steps,
+        "mode": "sync" if not background else ("process" if process else "thread"),
         "fast_append": fast_append,
-        "background": background,
+        "pause_us": pause_s * 1e6,
         "us_per_step_mean": per_step.mean() / 1e3,
         "us_per_step_median": float(np.median(per_step)) / 1e3,
         "us_per_step_p99": float(np.percentile(per_step, 99)) / 1e3,
-        "us_total_per_step": (loop_ns + close_ns) / steps / 1e3,
-        "cpu_us_per_step": cpu_ns / steps / 1e3,
+        "us_total_per_step": (per_step.sum() + close_ns) / steps / 1e3,
+        "stepping_cpu_us_per_step": cpu_ns / steps / 1e3,
+        "recorder_cpu_us_per_step": (None if stats.recorder_cpu_s is None
+                                     else stats.recorder_cpu_s / steps * 1e6),
+        "ring_full_waits": stats.ring_full_waits,
+        "ring_full_wait_s": stats.ring_full_wait_s,
         "close_ms": close_ns / 1e6,
-        "messages": messages,
+        "messages": stats.messages,
+        "stepping_peak_rss_mb": peak_rss_mb(),
+        "recorder_peak_rss_mb": stats.recorder_peak_rss_mb,
         "file_bytes": size,
         "bytes_per_1000_steps": size / steps * 1000,
     }
@@ -112,13 +137,19 @@ def recording_bench(steps: int = 5000, dt_s: float = 1e-3, speed_mps: float = 60
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=5000)
+    parser.add_argument("--pause-us", type=float, default=0.0,
+                        help="busy wait between steps, as the simulation would (µs)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--thread", action="store_true",
+                       help="record on a worker thread of this process (no recorder process)")
+    where.add_argument("--sync", action="store_true",
+                       help="record in the calling thread (no process, no thread)")
     parser.add_argument("--slow-append", action="store_true",
                         help="use the public Writer.add_message for comparison")
-    parser.add_argument("--sync", action="store_true",
-                        help="write and compress in the calling thread (no writer thread)")
     args = parser.parse_args(argv)
     result = recording_bench(args.steps, fast_append=not args.slow_append,
-                             background=not args.sync)
+                             background=not args.sync, process=not args.thread,
+                             pause_s=args.pause_us * 1e-6)
     print(json.dumps(result, indent=2))
 
 
