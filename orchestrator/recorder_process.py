@@ -32,7 +32,9 @@ from typing import Any
 from orchestrator.mcap_run import McapRun, peak_rss_mb, use_zstd_level
 from orchestrator.step_ring import RingReader
 
-IDLE_S = 0.01  # wait when the ring is empty: ~20 steps per wake-up (warm caches), little idle CPU
+IDLE_S = 0.01  # between looks at the ring when there is not a batch yet
+BATCH_STEPS = 64  # of the ring's 256 slots: room for the stepping side while we drain
+MAX_WAKEUPS = 5  # a smaller batch is taken after 50 ms (slow runs reach the file in time)
 ZSTD_LEVEL = 1  # faster than mcap's default 3 and smaller on these chunks (mcap_run)
 ABORTED = "the stepping process ended without Recorder.close()"
 
@@ -46,9 +48,19 @@ class _Server:
         self._error: str | None = None
 
     def serve(self) -> None:
+        waited = 0  # wake-ups since the last drain
         while True:
-            taken = self._drain()
-            if self._ctrl.poll(0.0 if taken else IDLE_S):
+            pending = self._ring.written - self._next
+            # drain in batches: between batches the stepping process evicts our caches; steps
+            # taken 64 at a time cost ~10 % less CPU than 5 at a time (recording_bench)
+            if pending >= BATCH_STEPS or (pending and waited >= MAX_WAKEUPS):
+                self._drain()
+                waited = 0
+                timeout = 0.0
+            else:
+                waited += 1
+                timeout = IDLE_S
+            if self._ctrl.poll(timeout):
                 try:
                     command = self._ctrl.recv()
                 except EOFError:
