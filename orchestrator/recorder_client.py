@@ -61,13 +61,13 @@ class RecorderProcess:
         reply_r, reply_w = os.pipe()
         fds = (ctrl_r, reply_w, self._ring.fd, file.fileno())
         try:
-            # its own process group: a Ctrl-C on the terminal does not reach it (it ignores
+            # a session of its own: a Ctrl-C on the terminal does not reach it (it ignores
             # SIGINT too); it ends when the run closes the recording or goes away
             self._proc = subprocess.Popen(
                 [sys.executable, "-m", "orchestrator.recorder_process", *map(str, fds),
                  str(n_slots)],
                 pass_fds=fds, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                env=_child_env(), process_group=0)
+                env=_child_env(), start_new_session=True)
         except BaseException:
             for fd in (ctrl_w, reply_r):
                 os.close(fd)

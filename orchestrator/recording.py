@@ -146,6 +146,8 @@ class Recorder:
         self.indices = index_calculator or _default_index_calculator(scenario)
         if len(wheelset_x_m) != 4:
             raise ValueError(f"need 4 wheelset positions, got {list(wheelset_x_m)}")
+        # the recorder process needs POSIX descriptor passing; elsewhere the thread does the work
+        use_process = background and process and os.name == "posix"
         config = RunConfig(
             library=f"railcosim/{_package_version()} {LIBRARY_IDENTIFIER}",
             metadata=(("scenario", json_metadata(scenario)), ("modal", json_metadata(modal)),
@@ -153,7 +155,8 @@ class Recorder:
             index_calculator=self.indices, wheelset_x_m=tuple(map(float, wheelset_x_m)),
             track_length_m=_scenario_get(scenario, "run.track_length_m"),
             flush_every_s=flush_every_s, motion_scale=motion_scale, geometry=geometry,
-            chunk_size=chunk_size, fast_append=fast_append, background=background and not process)
+            chunk_size=chunk_size, fast_append=fast_append,
+            background=background and not use_process)
         self._closed = False
         self._last_time_ns = -1
         self._cosim_keys: frozenset[str] | None = None
@@ -162,8 +165,7 @@ class Recorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         file = open(self.part_path, "wb")  # noqa: SIM115 (the engine owns and closes it)
         self._engine: McapRun | RecorderProcess = (
-            RecorderProcess(file, config, ring_slots) if background and process
-            else McapRun(file, config))
+            RecorderProcess(file, config, ring_slots) if use_process else McapRun(file, config))
         self.fast_append = self._engine.fast_append
 
     # -- per step --------------------------------------------------------------------------
