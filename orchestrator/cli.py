@@ -16,6 +16,7 @@ examples:
   railcosim modal --on-track --json        with the Hertz contact stiffness, as JSON
   railcosim modal --param carbody.m=55000  after changing an FMU parameter
   railcosim build-fmu --fmi 2 --out vehicle.fmu
+  railcosim sweep paper-speeds             speeds 10-150 km/h x the paper's wavelengths, on Dask
   railcosim track-service --listen tcp/127.0.0.1:7447
 """
 
@@ -103,6 +104,47 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
 
+    p = sub.add_parser("sweep", help="a grid of scenario variations on Dask, one recording each",
+                       description="Run every case of a sweep file (a scenario, fixed overrides "
+                                   "in [set], and a [grid] of scenario keys with lists of values "
+                                   "whose product is the cases) on Dask distributed: a local "
+                                   "cluster of single-threaded worker processes, or the cluster "
+                                   "of --scheduler. Each case is one `railcosim run` in a worker, "
+                                   "recorded to DIR/<case>.mcap. DIR/results.csv gets one row per "
+                                   "case as it finishes (status, error, the grid values, the "
+                                   "steady amplitude and the peak of every DOF, the ride and "
+                                   "safety indices); then amplitude-against-speed plots with the "
+                                   "free and on-track critical speeds, and resonances.csv. A "
+                                   "sweep run again skips the cases it completed. The whole file "
+                                   "is checked before anything runs. Packaged sweeps: "
+                                   + ", ".join(_packaged_sweeps()) + " (docs/sweeps.md).",
+                       epilog="sweep file:\n"
+                              '  scenario = "mode2-bounce"        # packaged name or file\n'
+                              '  transport = "direct"             # or "zenoh"\n'
+                              "  [set]\n"
+                              '  "run.track_length_m" = 200\n'
+                              "  [grid]\n"
+                              '  "track.vertical.wavelength_m" = [7.5, 10.0]\n'
+                              '  "run.speed_kmh" = [30, 40, 50, 60]\n\n'
+                              "examples:\n  railcosim sweep paper-speeds\n"
+                              "  railcosim sweep my-sweep.toml --out results/my --workers 4\n"
+                              "  railcosim sweep my-sweep.toml --scheduler tcp://10.0.0.2:8786",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("sweep", help="packaged sweep name or sweep TOML file")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="folder for the recordings, results.csv and plots (default "
+                        "recordings/sweep-<name>/); with --scheduler every worker must see it at "
+                        "the same path")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="Dask scheduler of a running cluster, e.g. tcp://10.0.0.2:8786 (default: "
+                        "a local cluster on this machine)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes of the local cluster (default: one per available core)")
+    p.add_argument("--force", action="store_true",
+                   help="run every case again, even those a previous run completed")
+    p.add_argument("--no-plots", action="store_true", help="write no plots")
+    p.set_defaults(func=_cmd_sweep)
+
     p = sub.add_parser("bench", help="the benchmark table: monolithic, in-process, over Zenoh, …",
                        description="One table, one run, this machine: the scenario with full "
                                    "recording as (a) the monolithic reference, (b) in-process "
@@ -175,6 +217,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
     result = execute(options)
     print(format_summary(result))
     return 0 if result.ok else 1
+
+
+def _packaged_sweeps() -> list[str]:
+    from orchestrator.sweep_file import packaged_sweeps
+
+    return packaged_sweeps()
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from orchestrator.sweep import SweepOptions, format_report, run_sweep
+
+    report = run_sweep(SweepOptions(sweep=args.sweep, out=args.out, scheduler=args.scheduler,
+                                    workers=args.workers, force=args.force,
+                                    plots=not args.no_plots))
+    print(format_report(report))
+    return 0 if report.ok else 1
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
