@@ -36,7 +36,7 @@ IDLE_S = 0.01  # between looks at the ring when there is not a batch yet
 BATCH_STEPS = 64  # of the ring's 256 slots: room for the stepping side while we drain
 MAX_WAKEUPS = 5  # a smaller batch is taken after 50 ms (slow runs reach the file in time)
 ZSTD_LEVEL = 1  # faster than mcap's default 3 and smaller on these chunks (mcap_run)
-ABORTED = "the stepping process ended without Recorder.close()"
+ABORTED = "the stepping process ended, or dropped its Recorder, without Recorder.close()"
 
 
 class _Server:
