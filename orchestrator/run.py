@@ -141,7 +141,7 @@ def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[
     if scenario.coupling == "monolithic" or options.transport == "direct":
         yield InProcessContact(TrackModel.from_config(track_config))
         return
-    from track_service.client import TrackClient
+    from track_service.client import TrackClient, TrackServiceError
     from track_service.zenoh_config import build_config, open_session
 
     timeout_s = scenario.run["service_timeout_s"]
@@ -149,8 +149,12 @@ def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[
         config = build_config(listen=None, connect=list(options.connect) or None,
                               config_file=options.zenoh_config)
         with open_session(config) as session, TrackClient(session, run_id, timeout_s) as client:
-            client.wait_until_alive(timeout_s)
-            client.configure(track_config)
+            try:
+                client.wait_until_alive(timeout_s)
+                client.configure(track_config)
+            except TrackServiceError as exc:
+                where = ", ".join(options.connect) or str(options.zenoh_config)
+                raise CommandError(f"track service at {where}: {exc}") from None
             yield client
         return
     from track_service.service import TrackService
