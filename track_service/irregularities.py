@@ -18,6 +18,11 @@ Models (all amplitudes in m, phases in degrees; θ = 2πx/L + phase):
 - stochastic: FRA classes 1–6 or the German low/high spectra (§5.2), random-phase sums of cosines
   with a seeded generator (§5.3), combined to the rails like the harmonic models.
 - any sum of these (`+`, `IrregularitySum`, or lists in `from_config`).
+
+Evaluation: a model is flattened once (`CompiledIrregularity`) into arrays — its sinusoids, its
+stochastic tables or cosine sums, each with the chain of lead-in ramps it sits in — that one
+compiled kernel (`_accumulate`, numba) evaluates at all positions in one call. A subclass that
+defines its own `accumulate` is called back from there, so it may be combined with the others.
 """
 
 from __future__ import annotations
@@ -25,12 +30,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from track_service import validation as v
+from track_service._jit import kernel
 from track_service.parameters import ContactParameters, klingel_wavelength_m
 
 # Axes of RailGeometry.data: derivative order (value, d/dx, d²/dx²), direction, side, position.
@@ -72,11 +79,22 @@ class RailGeometry:
 
 
 class Irregularity:
-    """A rail geometry model; subclasses add their contribution to an output array."""
+    """A rail geometry model. The models of this module describe themselves to the compiled
+    kernel (`_flatten`); a subclass may instead define `accumulate`, adding its contribution to an
+    output array."""
 
     def accumulate(self, x_m: np.ndarray, out: np.ndarray) -> None:
         """Add this model's (3, 2, 2, n) contribution at the 1-D positions `x_m` to `out`."""
-        raise NotImplementedError
+        self.compiled.accumulate(x_m, out)
+
+    @cached_property
+    def compiled(self) -> CompiledIrregularity:
+        """This model flattened for the compiled kernel (built on first use)."""
+        return CompiledIrregularity(self)
+
+    def _flatten(self, plan: CompiledIrregularity, chain: _Chain) -> None:
+        """Add this model to `plan` inside the lead-in ramps `chain`."""
+        raise NotImplementedError(f"{type(self).__name__} must define accumulate")
 
     def evaluate(self, x_m: ArrayLike) -> RailGeometry:
         """Rail geometry at the positions `x_m` (flattened to 1-D)."""
@@ -95,28 +113,9 @@ class IrregularitySum(Irregularity):
 
     components: tuple[Irregularity, ...] = ()
 
-    def __post_init__(self) -> None:
-        # All sinusoids are evaluated in one vectorised pass (one sine call for any number).
-        harmonics = [c for c in self.components if isinstance(c, Harmonic)]
-        others = tuple(c for c in self.components if not isinstance(c, Harmonic))
-        stacked = None
-        if harmonics:
-            k = np.array([h._k for h in harmonics])[:, None, None, None]
-            phase = np.stack([h._phase for h in harmonics])  # (h, order, side, 1)
-            scale = np.stack([h._scale for h in harmonics])
-            onehot = np.zeros((len(harmonics), 2))
-            onehot[np.arange(len(harmonics)), [h.direction for h in harmonics]] = 1.0
-            stacked = (k, phase, scale, onehot)
-        object.__setattr__(self, "_harmonics", stacked)
-        object.__setattr__(self, "_others", others)
-
-    def accumulate(self, x_m: np.ndarray, out: np.ndarray) -> None:
-        if self._harmonics is not None:
-            k, phase, scale, onehot = self._harmonics
-            terms = scale * np.sin(k * x_m + phase)  # (harmonic, order, side, n)
-            out += np.einsum("hd,hosn->odsn", onehot, terms)
-        for component in self._others:
-            component.accumulate(x_m, out)
+    def _flatten(self, plan: CompiledIrregularity, chain: _Chain) -> None:
+        for component in self.components:
+            plan.add(component, chain)
 
 
 @dataclass(frozen=True)
@@ -129,24 +128,10 @@ class LeadIn(Irregularity):
 
     inner: Irregularity
     start_m: float
-    length_m: float
+    length_m: float  # ≤ 0: a step at start_m
 
-    def accumulate(self, x_m: np.ndarray, out: np.ndarray) -> None:
-        inner = np.zeros_like(out)
-        self.inner.accumulate(x_m, inner)
-        if self.length_m <= 0.0:
-            w0 = (x_m >= self.start_m).astype(float)
-            w1 = w2 = np.zeros_like(x_m)
-        else:
-            s = np.clip((x_m - self.start_m) / self.length_m, 0.0, 1.0)
-            L = self.length_m
-            w0 = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
-            w1 = 30.0 * s**2 * (1.0 - s) ** 2 / L
-            w2 = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (L * L)
-        # product rule for the value, slope and curvature
-        out[0] += w0 * inner[0]
-        out[1] += w1 * inner[0] + w0 * inner[1]
-        out[2] += w2 * inner[0] + 2.0 * w1 * inner[1] + w0 * inner[2]
+    def _flatten(self, plan: CompiledIrregularity, chain: _Chain) -> None:
+        plan.add(self.inner, ((float(self.start_m), float(self.length_m)), *chain))  # innermost first
 
 
 def perfect_track() -> IrregularitySum:
@@ -181,8 +166,8 @@ class Harmonic(Irregularity):
         object.__setattr__(self, "_scale", self.amplitude_m * k**order
                            * np.asarray(self.side_weight)[None, :, None])
 
-    def accumulate(self, x_m: np.ndarray, out: np.ndarray) -> None:
-        out[:, self.direction] += self._scale * np.sin(self._k * x_m + self._phase)
+    def _flatten(self, plan: CompiledIrregularity, chain: _Chain) -> None:
+        plan.add_harmonic(self, chain)
 
 
 def harmonic_vertical(amplitude_m: float, wavelength_m: float, lag_deg: float = 0.0,
@@ -351,9 +336,7 @@ class StochasticIrregularity(Irregularity):
         self._table_origin_index = 0
         self._table = np.zeros((3, 2, 2, 0))  # exact values at nodes k·dx, k from the origin index
         self._coef = np.zeros((0, 6, 4))  # quintic per interval: (interval, power of t, channel)
-        h = self.table_dx_m if self.table_dx_m > 0.0 else 1.0
-        self._d1 = np.arange(1, 6) / h  # d/dx t^j = j t^(j−1) / h
-        self._d2 = np.arange(2, 6) * np.arange(1, 5) / h**2
+        self._cosines, self._cosine_parts = _cosine_arrays(list(self._parts.values()))
 
     @property
     def components(self) -> tuple[str, ...]:
@@ -366,44 +349,31 @@ class StochasticIrregularity(Irregularity):
     def scalar_profile(self, component: str, x_m: ArrayLike) -> np.ndarray:
         """The component's own signal (e.g. the cross-level height difference) at `x_m`."""
         x = np.asarray(x_m, dtype=float).ravel()
-        part = self._parts[component]
+        # the component alone, on the left rail's vertical channel with weight 1
+        cosines, parts = _cosine_arrays([self._parts[component]])
+        parts[0, _CP_DIRECTION], parts[0, _CP_LEFT], parts[0, _CP_RIGHT] = VERTICAL, 1.0, 0.0
         out = np.empty_like(x)
-        for start in range(0, x.size, 2048):  # bounded memory for long tracks
-            xs = x[start:start + 2048]
-            out[start:start + 2048] = part.amplitude @ np.cos(np.outer(part.omega, xs) + part.phase[:, None])
+        for start in range(0, x.size, 65536):  # bounded memory for long tracks
+            xs = x[start:start + 65536]
+            block = np.zeros((3, 2, 2, xs.size))
+            _run(xs, block, _NO_HARMONICS, _NO_CHAINS, cosines, parts, _NO_COEF, _NO_TABLES)
+            out[start:start + 65536] = block[0, VERTICAL, LEFT]
         return out
 
     def accumulate_exact(self, x_m: np.ndarray, out: np.ndarray) -> None:
         """Sum the cosines (value, slope, curvature) at `x_m` into `out`."""
-        for start in range(0, x_m.size, 2048):
-            xs = x_m[start:start + 2048]
-            block = out[..., start:start + 2048]
-            for part in self._parts.values():
-                theta = np.outer(part.omega, xs) + part.phase[:, None]
-                c, s = np.cos(theta), np.sin(theta)
-                f0 = part.amplitude @ c
-                f1 = -(part.amplitude * part.omega) @ s
-                f2 = -(part.amplitude * part.omega**2) @ c
-                w = part.side_weight[:, None]
-                block[0, part.direction] += w * f0
-                block[1, part.direction] += w * f1
-                block[2, part.direction] += w * f2
+        _run(x_m, out, _NO_HARMONICS, _NO_CHAINS, self._cosines, self._cosine_parts, _NO_COEF, _NO_TABLES)
 
-    def accumulate(self, x_m: np.ndarray, out: np.ndarray) -> None:
-        if self.table_dx_m <= 0.0 or x_m.size == 0:
-            self.accumulate_exact(x_m, out)
-            return
-        pos = x_m / self.table_dx_m
-        k = np.floor(pos).astype(np.int64)
+    def _flatten(self, plan: CompiledIrregularity, chain: _Chain) -> None:
+        if self.table_dx_m > 0.0:
+            plan.add_table(self, chain)
+        else:
+            plan.add_cosines(self._cosines, self._cosine_parts, chain)
+
+    def _ensure_covers(self, x_m: np.ndarray) -> None:
+        """Extend the table over the intervals holding the (finite) positions `x_m`."""
+        k = np.floor(x_m / self.table_dx_m).astype(np.int64)
         self._ensure_nodes(int(k.min()), int(k.max()) + 1)
-        t = pos - k
-        powers = t[:, None] ** _POWERS  # (n, 6): 1, t, …, t⁵
-        basis = np.zeros((t.size, 3, 6))  # d^order/dx^order of each monomial
-        basis[:, 0] = powers
-        basis[:, 1, 1:] = powers[:, :5] * self._d1
-        basis[:, 2, 2:] = powers[:, :4] * self._d2
-        values = basis @ self._coef[k - self._table_origin_index]  # (n, order, channel)
-        out += values.transpose(1, 2, 0).reshape(out.shape)
 
     def _ensure_nodes(self, k_min: int, k_max: int) -> None:
         """Make the table cover node indices k_min … k_max, extending in chunks of ≥ 1024."""
@@ -433,9 +403,6 @@ class StochasticIrregularity(Irregularity):
         return out
 
 
-_POWERS = np.arange(6)
-
-
 def _quintic_coefficients(nodes: np.ndarray, h: float) -> np.ndarray:
     """Monomial coefficients in t = (x − x_i)/h of the quintic Hermite interpolant on each
     interval, matching value, slope and curvature at both nodes: shape (interval, 6, channel)."""
@@ -452,6 +419,240 @@ def _quintic_coefficients(nodes: np.ndarray, h: float) -> np.ndarray:
         6.0 * jump - 3.0 * d0 - 3.0 * d1 - 0.5 * c0 + 0.5 * c1,
     ])  # (power, channel, interval)
     return np.ascontiguousarray(coef.transpose(2, 0, 1))
+
+
+# ---------------------------------------------------------------- the compiled evaluation
+
+_Chain = tuple[tuple[float, float], ...]  # lead-in ramps (start_m, length_m), innermost first
+
+# Columns of the kernel's arrays (all float64, C order):
+# harmonics (h, 15): wavenumber, direction, chain, then phase and scale per (order, side)
+_H_K, _H_DIRECTION, _H_CHAIN, _H_PHASE, _H_SCALE = 0, 1, 2, 3, 9
+_H_COLUMNS = 15
+# cosines (k, 5): Ω, φ, a, aΩ, aΩ² of each term; cosine parts (p, 6): one component's terms
+_C_OMEGA, _C_PHASE, _C_A, _C_A1, _C_A2 = range(5)
+_CP_FIRST, _CP_COUNT, _CP_DIRECTION, _CP_LEFT, _CP_RIGHT, _CP_CHAIN = range(6)
+# tables (t, 5): first row in the coefficient array (interval, power, channel), intervals,
+# node index of the table's first node, dx, chain
+_T_FIRST, _T_INTERVALS, _T_ORIGIN, _T_DX, _T_CHAIN = range(5)
+# chains (c, 1 + 2 depth): number of ramps, then (start, length) of each; chain 0 has none
+_NO_HARMONICS = np.zeros((0, _H_COLUMNS))
+_NO_CHAINS = np.zeros((1, 1))
+_NO_COEF = np.zeros((0, 6, 4))
+_NO_TABLES = np.zeros((0, 5))
+
+
+def _cosine_arrays(parts: Sequence[_Cosines]) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel's cosine rows and parts (chain 0) of random-phase sums."""
+    rows, meta, first = [np.zeros((0, 5))], [], 0
+    for p in parts:
+        a = p.amplitude
+        rows.append(np.column_stack([p.omega, p.phase, a, a * p.omega, a * p.omega**2]))
+        meta.append([first, p.omega.size, p.direction, p.side_weight[0], p.side_weight[1], 0])
+        first += p.omega.size
+    return np.ascontiguousarray(np.concatenate(rows)), np.array(meta, dtype=float).reshape(-1, 6)
+
+
+def _run(x_m: ArrayLike, out: np.ndarray, harmonics: np.ndarray, chains: np.ndarray, cosines: np.ndarray,
+         cosine_parts: np.ndarray, coef: np.ndarray, tables: np.ndarray) -> int:
+    """`_accumulate` on any 1-D positions and (3, 2, 2, n) output (the kernel wants C float64
+    arrays of matching shapes and does not check them)."""
+    x = np.ascontiguousarray(x_m, dtype=np.float64)
+    if x.ndim != 1 or out.shape != (3, 2, 2, x.size):
+        raise ValueError(f"need 1-D positions and an output (3, 2, 2, n), got {x.shape} and {out.shape}")
+    if out.dtype == np.float64 and out.flags.c_contiguous:
+        return int(_accumulate(harmonics, chains, cosines, cosine_parts, coef, tables, x, out))
+    target = np.zeros(out.shape)
+    status = int(_accumulate(harmonics, chains, cosines, cosine_parts, coef, tables, x, target))
+    out += target
+    return status
+
+
+class CompiledIrregularity:
+    """An irregularity model as the compiled kernel sees it: arrays of its sinusoids, stochastic
+    cosine sums and tables, each with the chain of lead-in ramps around it, plus the models it
+    calls back (subclasses with their own `accumulate`). `accumulate` evaluates everything at once."""
+
+    def __init__(self, model: Irregularity) -> None:
+        self._chain_ids: dict[_Chain, int] = {(): 0}
+        self._harmonic_rows: list[np.ndarray] = []
+        self._cosine_rows: list[np.ndarray] = [np.zeros((0, 5))]
+        self._cosine_meta: list[np.ndarray] = [np.zeros((0, 6))]
+        self._table_models: list[tuple[StochasticIrregularity, int]] = []
+        self._callbacks: list[tuple[Irregularity, int]] = []
+        self.add(model, ())
+        self._harmonics = np.array(self._harmonic_rows).reshape(-1, _H_COLUMNS)
+        self._cosines = np.ascontiguousarray(np.concatenate(self._cosine_rows))
+        self._cosine_parts = np.ascontiguousarray(np.concatenate(self._cosine_meta))
+        depth = max(len(chain) for chain in self._chain_ids)
+        self._chains = np.zeros((len(self._chain_ids), 1 + 2 * depth))
+        for chain, index in self._chain_ids.items():
+            self._chains[index, 0] = len(chain)
+            self._chains[index, 1:1 + 2 * len(chain)] = np.ravel(chain)
+        self._gather_tables()
+
+    # ---- building
+
+    def add(self, model: Irregularity, chain: _Chain) -> None:
+        if type(model).accumulate is Irregularity.accumulate:
+            model._flatten(self, chain)
+        else:  # its own accumulate: called back, then ramped
+            self._callbacks.append((model, self._chain(chain)))
+
+    def add_harmonic(self, h: Harmonic, chain: _Chain) -> None:
+        row = np.zeros(_H_COLUMNS)
+        row[_H_K], row[_H_DIRECTION], row[_H_CHAIN] = h._k, h.direction, self._chain(chain)
+        row[_H_PHASE:_H_PHASE + 6] = h._phase.ravel()  # (order, side)
+        row[_H_SCALE:_H_SCALE + 6] = h._scale.ravel()
+        self._harmonic_rows.append(row)
+
+    def add_cosines(self, cosines: np.ndarray, parts: np.ndarray, chain: _Chain) -> None:
+        meta = parts.copy()
+        meta[:, _CP_FIRST] += sum(rows.shape[0] for rows in self._cosine_rows)
+        meta[:, _CP_CHAIN] = self._chain(chain)
+        self._cosine_rows.append(cosines)
+        self._cosine_meta.append(meta)
+
+    def add_table(self, model: StochasticIrregularity, chain: _Chain) -> None:
+        self._table_models.append((model, self._chain(chain)))
+
+    def _chain(self, chain: _Chain) -> int:
+        return self._chain_ids.setdefault(chain, len(self._chain_ids))
+
+    def _gather_tables(self) -> None:
+        """The tables' current coefficients in one array (the models extend theirs lazily)."""
+        if len(self._table_models) == 1:
+            self._coef = self._table_models[0][0]._coef  # no copy
+        else:
+            self._coef = np.ascontiguousarray(np.concatenate(
+                [_NO_COEF] + [model._coef for model, _ in self._table_models]))
+        self._tables = np.zeros((len(self._table_models), 5))
+        first = 0
+        for row, (model, chain) in zip(self._tables, self._table_models, strict=True):
+            row[:] = first, model._coef.shape[0], model._table_origin_index, model.table_dx_m, chain
+            first += model._coef.shape[0]
+
+    # ---- evaluation
+
+    def accumulate(self, x_m: ArrayLike, out: np.ndarray) -> None:
+        """Add the model's (3, 2, 2, n) geometry at the 1-D positions `x_m` to `out`."""
+        x = np.ascontiguousarray(x_m, dtype=np.float64)
+        while (missing := _run(x, out, self._harmonics, self._chains, self._cosines, self._cosine_parts,
+                               self._coef, self._tables)) >= 0:
+            if not np.all(np.isfinite(x)):
+                raise ValueError("track positions must be finite")
+            self._table_models[missing][0]._ensure_covers(x)  # rare: every ~1000 table nodes
+            self._gather_tables()
+        for model, chain in self._callbacks:
+            if chain == 0:
+                model.accumulate(x, out)
+            else:
+                inner = np.zeros(out.shape)
+                model.accumulate(x, inner)
+                _ramped(self._chains, chain, x, inner, out)
+
+
+@kernel
+def _ramp(start: float, length: float, x: float) -> tuple[float, float, float]:
+    """Weight of a lead-in at x and its two x-derivatives: the quintic smoothstep over `length`
+    (a step at `start` for length ≤ 0)."""
+    if length <= 0.0:
+        return (1.0 if x >= start else 0.0), 0.0, 0.0
+    s = min(max((x - start) / length, 0.0), 1.0)
+    return (s**3 * (10.0 - 15.0 * s + 6.0 * s * s), 30.0 * s**2 * (1.0 - s) ** 2 / length,
+            60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (length * length))
+
+
+@kernel
+def _add_leaf(chains: np.ndarray, chain: int, x: float, leaf: np.ndarray, out: np.ndarray, i: int) -> None:
+    """Add one model's geometry `leaf` (3, 2, 2) at position x, ramped by `chain`, to out[..., i]."""
+    for r in range(int(chains[chain, 0])):
+        w0, w1, w2 = _ramp(chains[chain, 1 + 2 * r], chains[chain, 2 + 2 * r], x)
+        for d in range(2):
+            for s in range(2):  # product rule for the value, slope and curvature
+                v0, v1, v2 = leaf[0, d, s], leaf[1, d, s], leaf[2, d, s]
+                leaf[0, d, s] = w0 * v0
+                leaf[1, d, s] = w1 * v0 + w0 * v1
+                leaf[2, d, s] = w2 * v0 + 2.0 * w1 * v1 + w0 * v2
+    for o in range(3):
+        for d in range(2):
+            for s in range(2):
+                out[o, d, s, i] += leaf[o, d, s]
+
+
+@kernel
+def _ramped(chains: np.ndarray, chain: int, x: np.ndarray, inner: np.ndarray, out: np.ndarray) -> None:
+    """Add `inner` (3, 2, 2, n) at positions x, ramped by `chain`, to `out`."""
+    leaf = np.empty((3, 2, 2))
+    for i in range(x.size):
+        leaf[:] = inner[:, :, :, i]
+        _add_leaf(chains, chain, x[i], leaf, out, i)
+
+
+@kernel
+def _accumulate(harmonics: np.ndarray, chains: np.ndarray, cosines: np.ndarray, cosine_parts: np.ndarray,
+                coef: np.ndarray, tables: np.ndarray, x: np.ndarray, out: np.ndarray) -> int:
+    """Add the flattened model at the positions x (n,) to out (3, 2, 2, n). Returns −1, or, adding
+    nothing, the index of the first table that does not cover every x."""
+    n = x.size
+    for t in range(tables.shape[0]):
+        for i in range(n):
+            k = np.floor(x[i] / tables[t, _T_DX]) - tables[t, _T_ORIGIN]
+            if not (k >= 0.0 and k < tables[t, _T_INTERVALS]):  # NaN too
+                return t
+    leaf = np.empty((3, 2, 2))
+    powers = np.empty(6)
+    for i in range(n):
+        xi = x[i]
+        # sinusoids: d^j/dx^j [A sin(kx + φ)] = A k^j sin(kx + φ + jπ/2), folded into phase and scale
+        for h in range(harmonics.shape[0]):
+            row = harmonics[h]
+            d = int(row[_H_DIRECTION])
+            leaf[:] = 0.0
+            for o in range(3):
+                for s in range(2):
+                    j = 2 * o + s
+                    leaf[o, d, s] = row[_H_SCALE + j] * math.sin(row[_H_K] * xi + row[_H_PHASE + j])
+            _add_leaf(chains, int(row[_H_CHAIN]), xi, leaf, out, i)
+        # random-phase sums Σ a cos(Ωx + φ), with their slope and curvature
+        for p in range(cosine_parts.shape[0]):
+            part = cosine_parts[p]
+            f0 = f1 = f2 = 0.0
+            first = int(part[_CP_FIRST])
+            for k in range(first, first + int(part[_CP_COUNT])):
+                theta = cosines[k, _C_OMEGA] * xi + cosines[k, _C_PHASE]
+                c, s_ = math.cos(theta), math.sin(theta)
+                f0 += cosines[k, _C_A] * c
+                f1 -= cosines[k, _C_A1] * s_
+                f2 -= cosines[k, _C_A2] * c
+            d = int(part[_CP_DIRECTION])
+            leaf[:] = 0.0
+            for s in range(2):
+                w = part[_CP_LEFT + s]
+                leaf[0, d, s], leaf[1, d, s], leaf[2, d, s] = w * f0, w * f1, w * f2
+            _add_leaf(chains, int(part[_CP_CHAIN]), xi, leaf, out, i)
+        # tables: quintic Hermite in t = (x − x_k)/dx on the interval holding x
+        for t in range(tables.shape[0]):
+            dx = tables[t, _T_DX]
+            pos = xi / dx
+            k = np.floor(pos)
+            tt = pos - k
+            row_ = int(tables[t, _T_FIRST] + k - tables[t, _T_ORIGIN])
+            powers[0] = 1.0
+            for j in range(1, 6):
+                powers[j] = powers[j - 1] * tt
+            for ch in range(4):  # channel = direction · 2 + side
+                v0 = v1 = v2 = 0.0
+                for j in range(6):
+                    a = coef[row_, j, ch]
+                    v0 += powers[j] * a
+                    if j >= 1:
+                        v1 += powers[j - 1] * (j / dx) * a  # d/dx t^j = j t^(j−1)/dx
+                    if j >= 2:
+                        v2 += powers[j - 2] * (j * (j - 1) / dx**2) * a
+                leaf[0, ch // 2, ch % 2], leaf[1, ch // 2, ch % 2], leaf[2, ch // 2, ch % 2] = v0, v1, v2
+            _add_leaf(chains, int(tables[t, _T_CHAIN]), xi, leaf, out, i)
+    return -1
 
 
 # ---------------------------------------------------------------- configuration
