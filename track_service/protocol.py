@@ -19,7 +19,7 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
-from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, ContactResult
+from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, FIELD_SLICES, ContactResult
 
 MAGIC = b"RCTS"
 VERSION = 1
@@ -130,6 +130,9 @@ if list(ARRAY_FIELDS.items()) != _REPLY_FIELDS:
         "update track_service/protocol.py and docs/protocol.md and bump VERSION"
     )
 REPLY_LAYOUT = _layout(_REPLY_FIELDS)
+if set(BOOL_FIELDS) != {"in_contact"}:
+    raise ImportError("the contact reply decoder knows one bool field, in_contact")
+_IN_CONTACT = FIELD_SLICES["in_contact"]  # the reply body is ContactResult's buffer (FIELD_SLICES)
 IRREGULARITY_LAYOUT = _layout([("irregularity_m", ARRAY_FIELDS["irregularity_m"])])
 
 
@@ -403,11 +406,15 @@ class ContactReplyEncoder:
         self._views = {name: self._values[sl].reshape(shape) for name, sl, shape in _REPLY_SLICES}
 
     def encode(self, result: ContactResult, time_ns: int, end_time_ns: int, seq: int) -> bytearray:
-        for name, view in self._views.items():
-            value = np.asarray(getattr(result, name))
-            if name in BOOL_FIELDS and not _zero_or_one(value):
-                raise BadValueError(f"contact reply: {name} holds values other than 0/1")
-            view[...] = value
+        packed = result.packed()
+        if packed is not None:  # one buffer in ARRAY_FIELDS order, i.e. the body: one copy
+            self._values[...] = packed
+        else:
+            for name, view in self._views.items():
+                value = np.asarray(getattr(result, name))
+                if name in BOOL_FIELDS and value.dtype != np.bool_ and not _zero_or_one(value):
+                    raise BadValueError(f"contact reply: {name} holds values other than 0/1")
+                view[...] = value
         _check_finite(self._values, _REPLY_SLICES, "contact reply")
         _pack_header(
             self._buf,
@@ -426,18 +433,14 @@ def decode_contact_reply(data: bytes, run_id: str) -> tuple[Header, ContactResul
     header = decode_header(data, Kind.CONTACT_REPLY)
     check_run(header, run_id)
     _check_times(header)
-    values = np.frombuffer(data, dtype=F64, offset=HEADER_SIZE).copy()
+    values = np.frombuffer(data, dtype=F64, offset=HEADER_SIZE).astype(np.float64)  # a native copy
     _check_finite(values, _REPLY_SLICES, "contact reply")
-    arrays = {name: values[sl].reshape(shape) for name, sl, shape in _REPLY_SLICES}
-    for name in BOOL_FIELDS:
-        if not _zero_or_one(arrays[name]):
-            raise BadValueError(f"contact reply: {name} holds values other than 0/1")
-        arrays[name] = arrays[name] != 0.0
-    result = ContactResult(
-        step=header.step,
-        time_s=ns_to_s(header.time_ns),
-        end_time_s=ns_to_s(header.end_time_ns),
-        **arrays,
+    flags = values[_IN_CONTACT].reshape(ARRAY_FIELDS["in_contact"])
+    if not _zero_or_one(flags):
+        raise BadValueError("contact reply: in_contact holds values other than 0/1")
+    # the body is ContactResult's buffer layout (checked at import): views, every shape by construction
+    result = ContactResult.from_buffer(
+        header.step, ns_to_s(header.time_ns), ns_to_s(header.end_time_ns), values, flags != 0.0
     )
     return header, result
 

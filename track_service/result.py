@@ -9,6 +9,7 @@ wheelset DOF order (z, y, roll, yaw) as in DESIGN.md.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -46,6 +47,41 @@ ARRAY_FIELDS: dict[str, tuple[int, ...]] = {
 BOOL_FIELDS = frozenset({"in_contact"})
 
 
+def _field_slices() -> dict[str, slice]:
+    out, start = {}, 0
+    for name, shape in ARRAY_FIELDS.items():
+        size = math.prod(shape)
+        out[name] = slice(start, start + size)
+        start += size
+    return out
+
+
+# All array fields in one float64 buffer, in ARRAY_FIELDS order (in_contact as 0/1): the layout
+# `ContactResult.from_buffer` takes, and the contact reply's body on the wire.
+FIELD_SLICES: dict[str, slice] = _field_slices()
+BUFFER_SIZE = sum(sl.stop - sl.start for sl in FIELD_SLICES.values())  # 280
+
+
+def _blocks() -> tuple[tuple[slice, tuple[int, ...], bool], ...]:
+    """Runs of consecutive fields of the same shape: (slice, shape of the run, single field).
+    One reshape per run, then one view per field by iterating over its first axis, is several
+    times cheaper than a slice and a reshape per field (array objects cost ~0.2 µs each)."""
+    runs: list[tuple[list[str], tuple[int, ...]]] = []
+    for name, shape in ARRAY_FIELDS.items():
+        if runs and runs[-1][1] == shape:
+            runs[-1][0].append(name)
+        else:
+            runs.append(([name], shape))
+    return tuple((slice(FIELD_SLICES[names[0]].start, FIELD_SLICES[names[-1]].stop),
+                  shape if len(names) == 1 else (len(names), *shape), len(names) == 1)
+                 for names, shape in runs)
+
+
+_BLOCKS = _blocks()
+_NAMES = tuple(ARRAY_FIELDS)
+_IN_CONTACT = _NAMES.index("in_contact")
+
+
 @dataclass
 class ContactResult:
     """Contact at `time_s` for the wheelset state given, plus the rail at `end_time_s`."""
@@ -76,6 +112,51 @@ class ContactResult:
             value = getattr(self, name)
             if np.shape(value) != shape:
                 raise ValueError(f"ContactResult.{name} has shape {np.shape(value)}, expected {shape}")
+
+    @classmethod
+    def from_buffer(cls, step: int, time_s: float, end_time_s: float, buffer: np.ndarray,
+                    in_contact: np.ndarray) -> ContactResult:
+        """A result whose float arrays are views of `buffer` — a C-contiguous float64 array of
+        BUFFER_SIZE holding every array field in ARRAY_FIELDS order (FIELD_SLICES) — and whose
+        `in_contact` is the bool (4, 2) array given (the buffer's slot for it is refreshed from it
+        when `packed` is asked). The per-step constructor of producers that write one buffer (the
+        contact kernel, the reply decoder): only the buffer is checked, every field's shape
+        follows from the layout. The caller hands the arrays over (no copies are made)."""
+        if (not isinstance(buffer, np.ndarray) or buffer.dtype != np.float64 or buffer.shape != (BUFFER_SIZE,)
+                or not buffer.flags.c_contiguous):
+            raise ValueError(f"ContactResult.from_buffer needs a C-contiguous float64 array of {BUFFER_SIZE}")
+        if (not isinstance(in_contact, np.ndarray) or in_contact.dtype != np.bool_
+                or in_contact.shape != ARRAY_FIELDS["in_contact"]):
+            raise ValueError("ContactResult.from_buffer needs in_contact as a bool (4, 2) array")
+        views: list[np.ndarray] = []
+        for sl, shape, single in _BLOCKS:
+            if single:
+                views.append(buffer[sl].reshape(shape))
+            else:
+                views.extend(buffer[sl].reshape(shape))
+        views[_IN_CONTACT] = in_contact
+        self = cls.__new__(cls)
+        values = self.__dict__
+        values["step"], values["time_s"], values["end_time_s"] = step, time_s, end_time_s
+        values.update(zip(_NAMES, views, strict=True))
+        values["_packed"] = (buffer, views)
+        return self
+
+    def packed(self) -> np.ndarray | None:
+        """The buffer of `from_buffer`, all array fields in ARRAY_FIELDS order, if no field has been
+        replaced since (changes made in place are in it by construction); None otherwise."""
+        packed = self.__dict__.get("_packed")
+        if packed is None:
+            return None
+        buffer, arrays = packed
+        values = self.__dict__
+        for name, array in zip(_NAMES, arrays, strict=True):
+            if values.get(name) is not array:
+                return None
+        if arrays[0].base is not (buffer if buffer.base is None else buffer.base):
+            return None  # a deep copy or unpickled result: the fields are no longer views of it
+        buffer[FIELD_SLICES["in_contact"]] = self.in_contact.ravel()
+        return buffer
 
     def array_fields(self) -> dict[str, np.ndarray]:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name in ARRAY_FIELDS}
