@@ -1,6 +1,6 @@
 """Wheel–rail contact of the four wheelsets: normal and creep forces, generalised forces on each
 wheelset's (z, y, roll, yaw) and their analytic Jacobians; and the rail offsets the forces are
-measured against. Vectorised over the 8 wheels, no root finding in the hot path.
+measured against. One compiled (numba) loop over the 8 wheels, no root finding in the hot path.
 Decisions, with the numbers they lead to: docs/contact.md.
 
 Axes and signs (DESIGN.md, ROS REP 103): x forward (direction of travel), y left, z up; roll about
@@ -83,17 +83,38 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
+from track_service._jit import kernel
 from track_service.hertz import shape_for
 from track_service.irregularities import RailGeometry
 from track_service.kalker import kalker_coefficients
 from track_service.parameters import ContactParameters
+from track_service.result import BUFFER_SIZE, FIELD_SLICES
 
-SIDE = np.array([1.0, -1.0])  # left (+y), right
 _TINY = 1e-300  # floor of divisors that vanish out of contact
+
+# Output buffer of the kernels: float64, the array fields of ContactResult in ARRAY_FIELDS order,
+# i.e. the contact reply's body on the wire; the kernels index it with the offsets below, which
+# live here so that their compiled, cached code changes with them (checked against result.py).
+_PER_WHEEL = ("normal_force_N", "longitudinal_force_N", "lateral_force_N", "spin_moment_Nm",
+              "creepage_longitudinal", "creepage_lateral", "creepage_spin_per_m", "semi_axis_a_m",
+              "semi_axis_b_m", "saturation", "in_contact")  # (4, 2) each, field k at 8 k
+_N, _FX, _FY, _MZ, _XI_X, _XI_Y, _SPIN, _A, _B, _SAT, _IN = range(11)
+_GF, _SJ, _DJ = 88, 104, 168  # generalized_force (4, 4), stiffness_ and damping_jacobian (4, 4, 4)
+_IRR, _OFF, _RATE, _END = 232, 248, 264, 280  # irregularity_m (4, 2, 2), rail_offset, rail_rate (4, 4)
+_LAYOUT = [(name, slice(8 * k, 8 * k + 8)) for k, name in enumerate(_PER_WHEEL)] + [
+    ("generalized_force", slice(_GF, _SJ)), ("stiffness_jacobian", slice(_SJ, _DJ)),
+    ("damping_jacobian", slice(_DJ, _IRR)), ("irregularity_m", slice(_IRR, _OFF)),
+    ("rail_offset", slice(_OFF, _RATE)), ("rail_rate", slice(_RATE, _END))]
+if list(FIELD_SLICES.items()) != _LAYOUT or BUFFER_SIZE != _END:
+    raise ImportError("ContactResult's array layout changed: update the offsets in track_service/contact.py")
+
+# Constants of one ContactParameters, one float64 array for the kernels.
+_C_H, _A_SQRT, _B_SQRT, _SG, _CG, _LAM, _R0, _B0, _MU, _CN = range(10)
+_LAW = 10  # 27 values: (F_x, F_y, M_z) = Σ_p δ^p L_p (ξ_x, ξ_y, φ), L as (p = 1, 1.5, 2; force; creepage)
+_N_CONSTANTS = _LAW + 27
 
 
 @dataclass(frozen=True)
@@ -120,15 +141,14 @@ class WheelsetContact:
 
 class ContactModel:
     """Precomputed constants of one ContactParameters (the Hertz shape, hence a/b and the Kalker
-    coefficients, are load-independent for a conical tread) and the vectorised evaluation.
+    coefficients, are load-independent for a conical tread) and the evaluation.
 
-    Implementation: the creepages and (up to its quadratic terms) the penetration are linear in
-    the state x = (Δq, Δq̇), so for all 8 wheels they are a few small matrix products. The
-    forces' derivatives are first taken with respect to the local variables ℓ = (δ, ξ_x, ξ_y, φ)
-    of each wheel, then mapped: with P_s = −(∂N/∂δ) ∂δ/∂q + T_s ∂F/∂δ per wheel,
+    Implementation: one compiled kernel (`_contact`, numba) loops over the 4 wheelsets × 2
+    wheels with the formulas of the module docstring. The forces' derivatives are first taken
+    with respect to the local variables ℓ = (δ, ξ_x, ξ_y, φ) of each wheel, then mapped: with
+    P_s = −(∂N/∂δ) ∂δ/∂q + T_s ∂F/∂δ per wheel,
       ∂Q/∂q = Σ_s P_s ⊗ ∂δ/∂q − (ΣN) H + Σ_s T_s (∂F/∂ξ) (∂ξ/∂q),   (likewise ∂/∂q̇)
-    where T_s holds the columns of Q per unit (F_x, F_y, M_z), H is the Hessian of δ, and the last
-    sum is one product with constant matrices (∂ξ/∂x is constant for a given speed).
+    where T_s holds the columns of Q per unit (F_x, F_y, M_z) and H is the Hessian of δ.
     """
 
     def __init__(self, params: ContactParameters) -> None:
@@ -143,9 +163,9 @@ class ContactModel:
         c_h = shape.stiffness_constant
         self._c_h = c_h
         # a, b ∝ √δ and ab = ab_per_m·δ (Hertz), so f11, f22 ∝ δ, f23 ∝ δ^1.5, f33 ∝ δ².
-        self._a_per_sqrt_m = shape.a_per_cbrt_N * c_h ** (1.0 / 3.0)
-        self._b_per_sqrt_m = shape.b_per_cbrt_N * c_h ** (1.0 / 3.0)
-        ab = self._a_per_sqrt_m * self._b_per_sqrt_m
+        a_per_sqrt_m = shape.a_per_cbrt_N * c_h ** (1.0 / 3.0)
+        b_per_sqrt_m = shape.b_per_cbrt_N * c_h ** (1.0 / 3.0)
+        ab = a_per_sqrt_m * b_per_sqrt_m
         g = params.shear_modulus_Pa * params.creep_scale
         c = self.kalker
         k11, k22 = g * ab * float(c.C11), g * ab * float(c.C22)
@@ -155,59 +175,19 @@ class ContactModel:
         law[0, 0, 0], law[0, 1, 1] = -k11, -k22  # F_x = −f11 ξ_x, F_y = −f22 ξ_y …
         law[1, 1, 2], law[1, 2, 1] = -k23, k23  # … − f23 φ;  M_z = f23 ξ_y …
         law[2, 2, 2] = -k33  # … − f33 φ
-        self._law_by_power = law.transpose(2, 0, 1).reshape(3, 9).copy()  # ξ @ this: L_p ξ
-        self._law_flat = law.reshape(3, 9).copy()  # (δ, δ^1.5, δ²) @ this: Σ_p δ^p L_p
-        self._exponents = np.array([1.0, 1.5, 2.0, 0.0, 0.5, 1.0])  # powers of δ and their …
-        self._exponent_factors = np.array([1.0, 1.0, 1.0, 1.0, 1.5, 2.0])  # … derivatives
-
-        quad = r0 + lam * b0  # Δφ² coefficient (×½) of the penetration
-        s = SIDE[:, None]
-        o = np.zeros((2, 1))
-        # ∂δ/∂q, linear part (side, dof), and the constant Hessian of δ (dof, dof).
-        self._d_lin = np.hstack([-cg + o, s * sg, s * (sg * r0 - cg * b0), o])
-        self._d_lin_t = self._d_lin.T.copy()
-        self._hessian = cg * np.array([[0, 0, 0, 0], [0, 0, 1, 0], [0, 1, quad, 0], [0, 0, 0, 0.0]])
-        # T_s: Q per unit (F_x, F_y, M_z) of each wheel (side, dof, force); ∂(ξ_x, ξ_y, φ)/∂q̇ = T/V.
-        tx = np.hstack([o, o, o, -s * b0])
-        ty = np.hstack([s * sg, cg + o, r0 * cg + b0 * sg + o, o])
-        tm = np.hstack([o, o, o, cg + o])
-        self._t = np.stack([tx, ty, tm], axis=-1)
-        self._t_cat_t = self._t.transpose(0, 2, 1).reshape(6, 4).copy()  # (side·force, dof)
-        # Position-dependent creepage: ξ_x from the rolling radius, ξ_y from the yaw (side, dof).
-        self._xi_x_q = np.hstack([o, -s * lam / r0, -s * lam, o])
-        self._xi_y_q = np.hstack([o, o, o, -cg + o])
-        spin0 = np.zeros((2, 3))
-        spin0[:, 2] = -SIDE * sg / r0
-        self._spin0 = spin0.reshape(6)
-        self._speed_cache: tuple[float, np.ndarray, np.ndarray] | None = None
-
-    def _speed_matrices(self, speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
-        """For speed V: A (9, 6) with (ξ_x, ξ_y, φ) of the left, then the right wheel =
-        [Δq, Δq̇, ψ̇] @ A + const; and B (18, 32) with Σ_s T_s (∂F/∂ξ) ∂ξ/∂x =
-        (∂F/∂ξ flattened as side, force, creepage) @ B (flattened as dof, [∂/∂q, ∂/∂q̇]).
-        Cached for the last speed."""
-        cached = self._speed_cache
-        if cached is not None and cached[0] == speed_mps:
-            return cached[1], cached[2]
-        inv_v = 1.0 / speed_mps if speed_mps > 0.0 else 0.0
-        grad = np.zeros((2, 3, 8))  # ∂(ξ_x, ξ_y, φ)/∂(q, q̇) per side
-        grad[:, 0, :4] = self._xi_x_q
-        grad[:, 1, :4] = self._xi_y_q
-        grad[:, :, 4:] = self._t.transpose(0, 2, 1) * inv_v  # virtual power: ∂ξ/∂q̇ = T/V
-        A = np.zeros((9, 6))
-        A[:8] = grad.transpose(2, 0, 1).reshape(8, 6)
-        A[7] = 0.0  # the yaw rate enters as the absolute one, last column of the state
-        A[8] = (self._t[:, 3, :] * inv_v).reshape(6)  # −s b0/V, 0, cosγ0/V
-        B = np.einsum("sic,skj->sckij", self._t, grad).reshape(18, 32)
-        self._speed_cache = (speed_mps, A, B)
-        return A, B
+        constants = np.zeros(_N_CONSTANTS)
+        constants[:_LAW] = (c_h, a_per_sqrt_m, b_per_sqrt_m, sg, cg, lam, r0, b0,
+                            params.friction_coefficient, params.normal_damping_Nspm)
+        constants[_LAW:] = law.ravel()
+        self._constants = constants
 
     # ------------------------------------------------------------ geometry
 
     def penetration_m(self, relative_displacement: np.ndarray) -> np.ndarray:
         """δ (4, 2) along the contact normal for wheelset displacements relative to the rail."""
-        dq = np.asarray(relative_displacement, dtype=float)
-        return dq @ self._d_lin_t + 0.5 * np.einsum("wi,ij,wj->w", dq, self._hessian, dq)[:, None]
+        out = np.empty((4, 2))
+        _penetrations(self._constants, _state(relative_displacement, "relative_displacement"), out)
+        return out
 
     def approach_for_normal_force(self, normal_force_N: float) -> float:
         """δ carrying the normal force N (Hertz, δ = (N/C_H)^(2/3))."""
@@ -225,137 +205,289 @@ class ContactModel:
         """Contact of the 4 wheelsets. `relative_displacement`, `relative_velocity`: (4, 4) arrays
         q − r, q̇ − ṙ in DOF order (z, y, roll, yaw); `yaw_rate_radps`: (4,) absolute ψ̇ (it
         enters the curving creep); `speed_mps`: V ≥ 0."""
-        p = self.params
-        V = float(speed_mps)
-        A, B = self._speed_matrices(V)
-        z = np.empty((4, 9))  # the state [Δq, Δq̇, ψ̇] of each wheelset
-        z[:, :4] = relative_displacement
-        z[:, 4:8] = relative_velocity
-        z[:, 8] = yaw_rate_radps
-        dq = z[:, :4]
+        yaw = np.ascontiguousarray(yaw_rate_radps, dtype=np.float64)
+        if yaw.shape != (4,):
+            raise ValueError(f"yaw_rate_radps must have shape (4,), got {yaw.shape}")
+        out = np.empty(BUFFER_SIZE)
+        penetration = np.empty((4, 2))
+        in_contact = np.empty((4, 2), dtype=np.bool_)
+        _contact(self._constants, _state(relative_displacement, "relative_displacement"),
+                 _state(relative_velocity, "relative_velocity"), yaw, float(speed_mps), out, penetration,
+                 in_contact)
+        wheel = out[:_GF].reshape(11, 4, 2)
+        return WheelsetContact(*wheel[:_IN], in_contact, penetration,  # type: ignore[misc]
+                               out[_GF:_SJ].reshape(4, 4), out[_SJ:_DJ].reshape(4, 4, 4),
+                               out[_DJ:_IRR].reshape(4, 4, 4))
 
-        # ---- normal contact: ∂δ/∂q (state-dependent through the quadratic terms), δ, N
-        hq = dq @ self._hessian
-        d_dq = self._d_lin + hq[:, None, :]  # (w, s, dof)
-        delta = dq @ self._d_lin_t + 0.5 * (hq * dq).sum(axis=1)[:, None]
-        dp = np.maximum(delta, 0.0)
-        sq = np.sqrt(dp)
-        normal = self._c_h * dp * sq
-        n_delta = 1.5 * self._c_h * sq  # dN/dδ (0 out of contact)
-        c_n = p.normal_damping_Nspm
-        n_rate = None
-        if c_n > 0.0:
-            rate = (d_dq @ z[:, 4:8, None])[..., 0]  # δ̇
-            normal = (normal + c_n * rate) * (delta > 0.0)
-            active = normal > 0.0  # the damper never pulls
-            normal = normal * active
-            n_delta = n_delta * active
-            n_rate = c_n * active  # dN/dδ̇
-            dp, sq = dp * active, sq * active  # no patch without load
-        else:
-            active = delta > 0.0
+    def evaluate_on_track(self, geometry: np.ndarray, speed_mps: float, displacement: np.ndarray,
+                          velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One track-service step: from `geometry` (3, 2, 2, 8), the RailGeometry data under the 4
+        wheelsets at the contact time and then at the end time (C-contiguous float64), the rail
+        offsets and rates, the contact for the absolute wheelset state (4, 4) `displacement`,
+        `velocity`, and the irregularity, rail offsets and rates at the end time. Returns the
+        buffer (BUFFER_SIZE,) of ContactResult.from_buffer and in_contact (4, 2) bool."""
+        if geometry.shape != (3, 2, 2, 8) or geometry.dtype != np.float64 or not geometry.flags.c_contiguous:
+            raise ValueError("geometry must be a C-contiguous float64 array (3, 2, 2, 8)")
+        out = np.empty(BUFFER_SIZE)
+        in_contact = np.empty((4, 2), dtype=np.bool_)
+        _on_track(self._constants, geometry, float(speed_mps), _state(displacement, "displacement"),
+                  _state(velocity, "velocity"), out, in_contact)
+        return out, in_contact
 
-        # ---- creepages (§3.1) and creep forces
-        # (w, s, [ξ_x, ξ_y, φ]); without rolling there is no creep theory
-        xi = (z @ A + self._spin0).reshape(4, 2, 3) if V > 0.0 else np.zeros((4, 2, 3))
-        p_q = -n_delta[..., None] * d_dq  # P_s, completed below by the creep forces
-        p_v = None if n_rate is None else -n_rate[..., None] * d_dq
-        if V > 0.0 and p.friction_coefficient > 0.0:
-            forces, df_ddelta, df_dxi, df_dn, saturation = self._creep(dp, active, normal, n_delta, xi)
-            t = self._t  # (side, dof, force)
-            p_q += (t @ df_ddelta[..., None])[..., 0]
-            if p_v is not None:
-                p_v += (t @ (df_dn * n_rate[..., None])[..., None])[..., 0]
-            jac = (df_dxi.reshape(4, 18) @ B).reshape(4, 4, 8)
-            q = forces.reshape(4, 6) @ self._t_cat_t
-        else:
-            forces, saturation = np.zeros((4, 2, 3)), np.zeros((4, 2))
-            jac = np.zeros((4, 4, 8))
-            q = np.zeros((4, 4))
 
-        # ---- generalised forces and Jacobians (stiffness | damping columns)
-        q -= (normal[:, None, :] @ d_dq)[:, 0, :]
-        jac[..., :4] += p_q.transpose(0, 2, 1) @ d_dq - normal.sum(axis=1)[:, None, None] * self._hessian
-        if p_v is not None:  # δ̇ = ∂δ/∂q·q̇ also depends on q through the Hessian
-            p_v_t = p_v.transpose(0, 2, 1)
-            jac[..., 4:] += p_v_t @ d_dq
-            jac[..., :4] += p_v_t.sum(axis=2)[:, :, None] * (z[:, 4:8] @ self._hessian)[:, None, :]
-
-        return WheelsetContact(
-            normal_force_N=normal,
-            longitudinal_force_N=forces[..., 0],
-            lateral_force_N=forces[..., 1],
-            spin_moment_Nm=forces[..., 2],
-            creepage_longitudinal=xi[..., 0],
-            creepage_lateral=xi[..., 1],
-            creepage_spin_per_m=xi[..., 2],
-            semi_axis_a_m=self._a_per_sqrt_m * sq,
-            semi_axis_b_m=self._b_per_sqrt_m * sq,
-            saturation=saturation,
-            in_contact=active,
-            penetration_m=delta,
-            generalized_force=q,
-            stiffness_jacobian=jac[..., :4],
-            damping_jacobian=jac[..., 4:],
-        )
-
-    def _creep(self, dp: np.ndarray, active: np.ndarray, normal: np.ndarray, n_delta: np.ndarray,
-               xi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Kalker linear forces and Shen–Hedrick–Elkins saturation (same factor on M_z).
-        Returns F = (F_x, F_y, M_z) (w, s, 3), ∂F/∂δ (w, s, 3) including the load's effect through
-        μN, ∂F/∂ξ (w, s, 3, 3), ∂F/∂N at fixed δ (w, s, 3; for the normal damping) and the
-        utilisation |F|/(μN)."""
-        # δ, δ^1.5, δ² and their δ-derivatives 1, 1.5 δ^0.5, 2δ (one-sided: 0 out of contact)
-        powers = dp[..., None] ** self._exponents * self._exponent_factors
-        powers[..., 3] = active
-        by_power = (xi @ self._law_by_power).reshape(4, 2, 3, 3)  # L_p ξ (w, s, p, force)
-        lin_and_d = powers.reshape(4, 2, 2, 3) @ by_power  # linear F and ∂F_lin/∂δ (w, s, 2, 3)
-        lin = lin_and_d[..., 0, :]
-        law = (powers[..., :3] @ self._law_flat).reshape(4, 2, 3, 3)  # ∂F_lin/∂ξ
-        # u = |F_lin|/(μN); ε = g(u)/u and dε/du without branches: w = 3/max(u, 3) is 1 below
-        # u = 3, and turns the polynomials' values at u = 3 into 1/u and −1/u² above (saturation.py).
-        limit = np.maximum(self.params.friction_coefficient * normal, _TINY)
-        resultant = np.hypot(lin[..., 0], lin[..., 1])
-        u = resultant / limit
-        uc = np.minimum(u, 3.0)
-        w = 3.0 / np.maximum(u, 3.0)
-        eps = ((uc / 27.0 - 1.0 / 3.0) * uc + 1.0) * w
-        eps_lin = ((2.0 / 27.0 * uc - 1.0 / 3.0) * (w * w))[..., None] * lin  # dε/du · F_lin
-        # du = (F·dF)/(|F| μN) at fixed N, and ∂u/∂N = −u/N
-        h = lin[..., None, :2] / np.maximum(resultant * limit, _TINY)[..., None, None]
-        du = h @ np.concatenate([lin_and_d[..., 1, :2, None], law[..., :2, :]], axis=-1)
-        d_forces_dn = (-u / np.maximum(normal, _TINY))[..., None] * eps_lin
-        e3 = eps[..., None]
-        d_forces_d_delta = (e3 * lin_and_d[..., 1, :] + eps_lin * du[..., 0, 0:1]
-                            + d_forces_dn * n_delta[..., None])
-        d_forces_d_xi = e3[..., None] * law + eps_lin[..., None] * du[..., :, 1:]
-        return e3 * lin, d_forces_d_delta, d_forces_d_xi, d_forces_dn, np.minimum(eps * u, 1.0)
+def _state(value: np.ndarray, name: str) -> np.ndarray:
+    """A (4, 4) float64 C array for the kernels (which do not check shapes)."""
+    a = np.ascontiguousarray(value, dtype=np.float64)
+    if a.shape != (4, 4):
+        raise ValueError(f"{name} must have shape (4, 4), got {a.shape}")
+    return a
 
 
 def rail_motion(geometry: RailGeometry, params: ContactParameters, speed_mps: float
                 ) -> tuple[np.ndarray, np.ndarray]:
     """Rail offsets r (n, 4) for the wheelset DOFs (z, y, roll, yaw) at the geometry's n positions
     and their time rates ṙ = V dr/dx (module docstring)."""
-    n = geometry.data.shape[-1]
-    both = geometry.data.reshape(12, n).T @ rail_map(params, speed_mps)  # (n, 8)
-    return both[:, :4], both[:, 4:]
+    data = np.ascontiguousarray(geometry.data, dtype=np.float64)
+    n = data.shape[-1]
+    if data.shape != (3, 2, 2, n):
+        raise ValueError(f"RailGeometry.data must have shape (3, 2, 2, n), got {data.shape}")
+    offset, rate = np.empty((n, 4)), np.empty((n, 4))
+    _rail(params.conicity, params.wheel_radius_m, params.contact_half_distance_m, float(speed_mps),
+          data, 0, offset, rate)
+    return offset, rate
 
 
-@lru_cache(maxsize=32)
-def rail_map(params: ContactParameters, speed_mps: float) -> np.ndarray:
-    """The linear map (12, 8) from RailGeometry data, flattened as (order, direction, side), to
-    [rail offset (z, y, roll, yaw), rail rate (the same, d/dt)] of a wheelset."""
-    b0, r0, lam = params.contact_half_distance_m, params.wheel_radius_m, params.conicity
-    # channels z_L, z_R, y_L, y_R → z_o, y_o, φ_o and the mean alignment a (whose slope is ψ_o)
-    m = np.array([
-        [0.5, -r0 / (2.0 * b0), 1.0 / (2.0 * b0), 0.0],
-        [0.5, r0 / (2.0 * b0), -1.0 / (2.0 * b0), 0.0],
-        [-0.5 * lam, 0.5, 0.0, 0.5],
-        [0.5 * lam, 0.5, 0.0, 0.5],
-    ])
-    out = np.zeros((3, 4, 8))  # (derivative order, channel, output)
-    out[0, :, 0:3] = m[:, :3]
-    out[1, :, 3] = m[:, 3]
-    out[1, :, 4:7] = speed_mps * m[:, :3]
-    out[2, :, 7] = speed_mps * m[:, 3]
-    return out.reshape(12, 8)
+# ---------------------------------------------------------------- compiled kernels
+# Plain loops over wheelsets and wheels; small arrays are allocated once per call, not per wheel.
+
+
+@kernel
+def _rail(lam: float, r0: float, b0: float, speed: float, geometry: np.ndarray, first: int,
+          offset: np.ndarray, rate: np.ndarray) -> None:
+    """Rail offsets and rates (module docstring) into `offset`, `rate` (n, 4) from the geometry
+    columns first … first + n − 1."""
+    for w in range(offset.shape[0]):
+        col = first + w
+        for order in range(2):  # the offsets from the values, their x-derivatives from the slopes
+            z_l, z_r = geometry[order, 0, 0, col], geometry[order, 0, 1, col]
+            y_l, y_r = geometry[order, 1, 0, col], geometry[order, 1, 1, col]
+            roll = (z_l - z_r) / (2.0 * b0)
+            dest = offset[w] if order == 0 else rate[w]
+            scale = 1.0 if order == 0 else speed
+            dest[0] = scale * (0.5 * (z_l + z_r) - 0.5 * lam * (y_l - y_r))
+            dest[1] = scale * (0.5 * (y_l + y_r) - r0 * roll)
+            dest[2] = scale * roll
+            # yaw: the slope of the mean alignment; its rate from the curvature
+            dest[3] = scale * 0.5 * (geometry[order + 1, 1, 0, col] + geometry[order + 1, 1, 1, col])
+
+
+@kernel
+def _penetration(c: np.ndarray, q: np.ndarray, s: float) -> float:
+    """δ of the wheel on side s (+1 left, −1 right) for the relative displacement q (4,)."""
+    sg, cg, lam, r0, b0 = c[_SG], c[_CG], c[_LAM], c[_R0], c[_B0]
+    y, phi = q[1], q[2]
+    return (s * sg * (y + r0 * phi) - cg * (q[0] + s * b0 * phi)
+            + cg * (y * phi + 0.5 * (r0 + lam * b0) * phi * phi))
+
+
+@kernel
+def _penetrations(c: np.ndarray, dq: np.ndarray, out: np.ndarray) -> None:
+    for w in range(4):
+        for side in range(2):
+            out[w, side] = _penetration(c, dq[w], 1.0 - 2.0 * side)
+
+
+@kernel
+def _creep(c: np.ndarray, dp: float, sq: float, active: bool, normal: float, n_delta: float,
+           xi: np.ndarray, law: np.ndarray, law_d: np.ndarray, lin: np.ndarray, lin_d: np.ndarray,
+           forces: np.ndarray, df_d_delta: np.ndarray, df_d_xi: np.ndarray, df_dn: np.ndarray) -> float:
+    """Kalker linear forces and Shen–Hedrick–Elkins saturation (same factor on M_z) of one wheel.
+    Writes F = (F_x, F_y, M_z), ∂F/∂δ (including the load's effect through μN), ∂F/∂ξ (3, 3) and
+    ∂F/∂N at fixed δ (for the normal damping); returns the utilisation |F|/(μN). `law` … `lin_d`
+    are scratch."""
+    # δ, δ^1.5, δ² and their δ-derivatives 1, 1.5 δ^0.5, 2δ (one-sided: 0 out of contact)
+    p1, p15, p2 = dp, dp * sq, dp * dp
+    d1, d15, d2 = 1.0 if active else 0.0, 1.5 * sq, 2.0 * dp
+    for f in range(3):
+        for k in range(3):
+            law[f, k] = (p1 * c[_LAW + 3 * f + k] + p15 * c[_LAW + 9 + 3 * f + k]
+                         + p2 * c[_LAW + 18 + 3 * f + k])  # ∂F_lin/∂ξ
+            law_d[f, k] = (d1 * c[_LAW + 3 * f + k] + d15 * c[_LAW + 9 + 3 * f + k]
+                           + d2 * c[_LAW + 18 + 3 * f + k])  # its δ-derivative
+    for f in range(3):
+        lin[f] = law[f, 0] * xi[0] + law[f, 1] * xi[1] + law[f, 2] * xi[2]
+        lin_d[f] = law_d[f, 0] * xi[0] + law_d[f, 1] * xi[1] + law_d[f, 2] * xi[2]
+    # u = |F_lin|/(μN); ε = g(u)/u and dε/du without branches: w = 3/max(u, 3) is 1 below
+    # u = 3, and turns the polynomials' values at u = 3 into 1/u and −1/u² above (saturation.py).
+    limit = max(c[_MU] * normal, _TINY)
+    resultant = math.hypot(lin[0], lin[1])
+    u = resultant / limit
+    uc = min(u, 3.0)
+    w = 3.0 / max(u, 3.0)
+    eps = ((uc / 27.0 - 1.0 / 3.0) * uc + 1.0) * w
+    slope = (2.0 / 27.0 * uc - 1.0 / 3.0) * (w * w)  # dε/du
+    # du = (F·dF)/(|F| μN) at fixed N, and ∂u/∂N = −u/N
+    h = max(resultant * limit, _TINY)
+    h_x, h_y = lin[0] / h, lin[1] / h
+    du_d_delta = h_x * lin_d[0] + h_y * lin_d[1]
+    du_dn = -u / max(normal, _TINY)
+    for f in range(3):
+        eps_lin = slope * lin[f]  # dε/du · F_lin
+        forces[f] = eps * lin[f]
+        df_dn[f] = du_dn * eps_lin
+        df_d_delta[f] = eps * lin_d[f] + eps_lin * du_d_delta + df_dn[f] * n_delta
+        for k in range(3):
+            df_d_xi[f, k] = eps * law[f, k] + eps_lin * (h_x * law[0, k] + h_y * law[1, k])
+    return min(eps * u, 1.0)
+
+
+@kernel
+def _contact(c: np.ndarray, dq: np.ndarray, dv: np.ndarray, yaw_rate: np.ndarray, speed: float,
+             out: np.ndarray, penetration: np.ndarray, in_contact: np.ndarray) -> None:
+    """The contact of the 4 wheelsets (ContactModel.evaluate) into `out` (BUFFER_SIZE,) up to the
+    damping Jacobian, `penetration` and `in_contact` (4, 2)."""
+    sg, cg, lam, r0, b0 = c[_SG], c[_CG], c[_LAM], c[_R0], c[_B0]
+    c_h, c_n = c[_C_H], c[_CN]
+    rolling = speed > 0.0
+    creep = rolling and c[_MU] > 0.0  # creep theory needs rolling (and friction)
+    inv_v = 1.0 / speed if rolling else 0.0
+    quad = r0 + lam * b0  # Δφ² coefficient (×½) of the penetration
+    # T_s: Q per unit (F_x, F_y, M_z) of each wheel (side, dof, force); the creepages'
+    # gradient (side, creepage, [q, q̇]) has ∂ξ/∂q̇ = T/V (virtual power).
+    t = np.zeros((2, 4, 3))
+    grad = np.zeros((2, 3, 8))
+    for side in range(2):
+        s = 1.0 - 2.0 * side
+        t[side, 3, 0] = -s * b0
+        t[side, 0, 1], t[side, 1, 1], t[side, 2, 1] = s * sg, cg, r0 * cg + b0 * sg
+        t[side, 3, 2] = cg
+        grad[side, 0, 1], grad[side, 0, 2] = -s * lam / r0, -s * lam  # rolling radius
+        grad[side, 1, 3] = -cg  # yaw angle
+        for j in range(4):
+            for f in range(3):
+                grad[side, f, 4 + j] = t[side, j, f] * inv_v
+    wheel = out[:_GF].reshape(11, 4, 2)
+    gen = out[_GF:_SJ].reshape(4, 4)
+    stiffness = out[_SJ:_DJ].reshape(4, 4, 4)
+    damping = out[_DJ:_IRR].reshape(4, 4, 4)
+    jac = np.empty((4, 8))  # ∂Q_i/∂(q_j, q̇_j) of one wheelset
+    t_df = np.empty((4, 3))
+    vectors = np.zeros((4, 4))  # scratch by shape: views cost nothing, allocations do
+    d_dq, p_q, p_v, hv = vectors[0], vectors[1], vectors[2], vectors[3]
+    triples = np.zeros((6, 3))
+    xi, forces, df_d_delta, df_dn, lin, lin_d = (triples[0], triples[1], triples[2], triples[3],
+                                                 triples[4], triples[5])
+    matrices = np.zeros((3, 3, 3))
+    df_d_xi, law, law_d = matrices[0], matrices[1], matrices[2]
+    for w in range(4):
+        q, v = dq[w], dv[w]
+        jac[:] = 0.0
+        gen[w] = 0.0
+        normal_sum = 0.0
+        hv[0], hv[1], hv[2], hv[3] = 0.0, cg * v[2], cg * (v[1] + quad * v[2]), 0.0  # H q̇
+        for side in range(2):
+            s = 1.0 - 2.0 * side
+            # ---- normal contact: δ, ∂δ/∂q (state-dependent through the quadratic terms), N
+            delta = _penetration(c, q, s)
+            d_dq[0], d_dq[1] = -cg, s * sg + cg * q[2]
+            d_dq[2], d_dq[3] = s * (sg * r0 - cg * b0) + cg * (q[1] + quad * q[2]), 0.0
+            dp = max(delta, 0.0)
+            sq = math.sqrt(dp)
+            normal = c_h * dp * sq
+            n_delta = 1.5 * c_h * sq  # dN/dδ (0 out of contact)
+            n_rate = 0.0  # dN/dδ̇
+            active = delta > 0.0
+            if c_n > 0.0:
+                if active:
+                    normal += c_n * (d_dq[0] * v[0] + d_dq[1] * v[1] + d_dq[2] * v[2])  # + c_n δ̇
+                active = normal > 0.0  # the damper never pulls
+                if active:
+                    n_rate = c_n
+                else:  # no patch without load
+                    normal, n_delta, dp, sq = 0.0, 0.0, 0.0, 0.0
+            # ---- creepages (§3.1); the absolute yaw rate enters ξ_x and φ
+            for k in range(3):
+                if rolling:
+                    acc = 0.0
+                    for j in range(4):
+                        acc += grad[side, k, j] * q[j]
+                    for j in range(3):
+                        acc += grad[side, k, 4 + j] * v[j]
+                    xi[k] = acc + grad[side, k, 7] * yaw_rate[w]
+                else:
+                    xi[k] = 0.0
+            if rolling:
+                xi[2] += -s * sg / r0
+            # ---- creep forces
+            saturation = 0.0
+            if creep:
+                saturation = _creep(c, dp, sq, active, normal, n_delta, xi, law, law_d, lin, lin_d,
+                                    forces, df_d_delta, df_d_xi, df_dn)
+            # ---- generalised forces; P_s for δ and δ̇
+            for i in range(4):
+                q_f = 0.0
+                p_f = 0.0
+                v_f = 0.0
+                for f in range(3):
+                    q_f += t[side, i, f] * forces[f]
+                    p_f += t[side, i, f] * df_d_delta[f]
+                    v_f += t[side, i, f] * df_dn[f]
+                gen[w, i] += q_f - normal * d_dq[i]
+                p_q[i] = -n_delta * d_dq[i] + p_f
+                p_v[i] = -n_rate * d_dq[i] + v_f * n_rate
+            # ---- Jacobians: the creep forces through ξ, then through δ (and δ̇)
+            if creep:
+                for i in range(4):
+                    for k in range(3):
+                        t_df[i, k] = (t[side, i, 0] * df_d_xi[0, k] + t[side, i, 1] * df_d_xi[1, k]
+                                      + t[side, i, 2] * df_d_xi[2, k])
+                    for j in range(8):
+                        jac[i, j] += (t_df[i, 0] * grad[side, 0, j] + t_df[i, 1] * grad[side, 1, j]
+                                      + t_df[i, 2] * grad[side, 2, j])
+            for i in range(4):
+                for j in range(4):
+                    jac[i, j] += p_q[i] * d_dq[j]
+                    if c_n > 0.0:  # δ̇ = ∂δ/∂q·q̇ also depends on q through the Hessian
+                        jac[i, 4 + j] += p_v[i] * d_dq[j]
+                        jac[i, j] += p_v[i] * hv[j]
+            normal_sum += normal
+            # ---- per wheel results
+            wheel[_N, w, side] = normal
+            wheel[_FX, w, side], wheel[_FY, w, side], wheel[_MZ, w, side] = forces[0], forces[1], forces[2]
+            wheel[_XI_X, w, side], wheel[_XI_Y, w, side], wheel[_SPIN, w, side] = xi[0], xi[1], xi[2]
+            wheel[_A, w, side], wheel[_B, w, side] = c[_A_SQRT] * sq, c[_B_SQRT] * sq
+            wheel[_SAT, w, side] = saturation
+            wheel[_IN, w, side] = 1.0 if active else 0.0
+            in_contact[w, side] = active
+            penetration[w, side] = delta
+        # −(ΣN) H: the normals turn with the roll
+        jac[1, 2] -= normal_sum * cg
+        jac[2, 1] -= normal_sum * cg
+        jac[2, 2] -= normal_sum * cg * quad
+        for i in range(4):
+            for j in range(4):
+                stiffness[w, i, j] = jac[i, j]
+                damping[w, i, j] = jac[i, 4 + j]
+
+
+@kernel
+def _on_track(c: np.ndarray, geometry: np.ndarray, speed: float, q: np.ndarray, qd: np.ndarray,
+              out: np.ndarray, in_contact: np.ndarray) -> None:
+    """ContactModel.evaluate_on_track: rail at geometry columns 0–3 (contact time), 4–7 (end)."""
+    work = np.empty((5, 4, 4))
+    rail, rail_rate, dq, dv = work[0], work[1], work[2], work[3]
+    yaw_rate, penetration = work[4, 0], work[4, 1:3].reshape(4, 2)
+    _rail(c[_LAM], c[_R0], c[_B0], speed, geometry, 0, rail, rail_rate)
+    for w in range(4):
+        for j in range(4):
+            dq[w, j] = q[w, j] - rail[w, j]
+            dv[w, j] = qd[w, j] - rail_rate[w, j]
+        yaw_rate[w] = qd[w, 3]  # absolute: it enters the curving creep
+    _contact(c, dq, dv, yaw_rate, speed, out, penetration, in_contact)
+    irregularity = out[_IRR:_OFF].reshape(4, 2, 2)  # [wheelset, side, (vertical, lateral)]
+    for w in range(4):
+        for side in range(2):
+            for d in range(2):
+                irregularity[w, side, d] = geometry[0, d, side, w]
+    _rail(c[_LAM], c[_R0], c[_B0], speed, geometry, 4, out[_OFF:_RATE].reshape(4, 4),
+          out[_RATE:_END].reshape(4, 4))

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from track_service import validation as v
-from track_service.contact import ContactModel, WheelsetContact, rail_map, rail_motion
+from track_service.contact import ContactModel, WheelsetContact, rail_motion
 from track_service.irregularities import Irregularity, LeadIn, from_config
 from track_service.parameters import ContactParameters
 from track_service.result import ContactResult
@@ -60,8 +60,9 @@ class TrackModel:
         self.wheelset_x_m = offsets
         self.start_position_m = v.number(start_position_m, "start_position_m")
         self.contact_model = ContactModel(contact)
-        self._x_both = np.concatenate([offsets, offsets]) + self.start_position_m
-        self._rail_map = rail_map(contact, self.speed_mps)
+        self._x0 = offsets + self.start_position_m  # x_j(t) = x0_j + V t, the one formula used
+        self._x0_both = np.concatenate([self._x0, self._x0])
+        self._geometry = irregularity.compiled
 
     @classmethod
     def from_config(cls, mapping: Mapping[str, Any]) -> TrackModel:
@@ -93,7 +94,7 @@ class TrackModel:
 
     def track_position_m(self, time_s: float) -> np.ndarray:
         """x of the four wheelsets at `time_s` (4,)."""
-        return self.start_position_m + self.speed_mps * time_s + self.wheelset_x_m
+        return self._x0 + self.speed_mps * time_s
 
     def rail_motion(self, time_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Rail offsets (4, 4) for each wheelset's (z, y, roll, yaw) and their time rates (4, 4)."""
@@ -112,19 +113,16 @@ class TrackModel:
     ) -> ContactResult:
         """Contact at `time_s` for wheelset displacements/velocities (4, 4) in DOF order
         (z, y, roll, yaw); rail offsets and rates at `end_time_s`."""
-        q = np.asarray(displacement, dtype=float)
-        qd = np.asarray(velocity, dtype=float)
-        if q.shape != (4, 4) or qd.shape != (4, 4):
-            raise ValueError(f"displacement and velocity must be (4, 4), got {q.shape}, {qd.shape}")
         # One irregularity call for both times: positions at time_s, then at end_time_s.
-        x = self._x_both.copy()
-        x[:4] += self.speed_mps * time_s
-        x[4:] += self.speed_mps * end_time_s
-        data = self.irregularity.evaluate(x).data
-        rail = data.reshape(12, 8).T @ self._rail_map  # rows: wheelsets at both times
-        c = self.contact_model.evaluate(q - rail[:4, :4], qd - rail[:4, 4:], qd[:, 3], self.speed_mps)
-        return _result(step, time_s, end_time_s, c, data[0, :, :, :4].transpose(2, 1, 0),
-                       rail[4:, :4], rail[4:, 4:])
+        vt, vt_end = self.speed_mps * time_s, self.speed_mps * end_time_s
+        x = np.array((vt, vt, vt, vt, vt_end, vt_end, vt_end, vt_end))
+        x += self._x0_both
+        geometry = np.zeros((3, 2, 2, 8))
+        self._geometry.accumulate(x, geometry)
+        # One compiled call writes every array of the result into one buffer (the wire body).
+        buffer, in_contact = self.contact_model.evaluate_on_track(geometry, self.speed_mps, displacement,
+                                                                  velocity)
+        return ContactResult.from_buffer(int(step), float(time_s), float(end_time_s), buffer, in_contact)
 
     def evaluate_relative(self, relative_displacement: np.ndarray, relative_velocity: np.ndarray,
                           yaw_rate_radps: np.ndarray | None = None) -> WheelsetContact:
@@ -163,29 +161,3 @@ def on_track_stiffness(
     dq = model.static_relative_displacement(wheel_load_N)
     c = model.evaluate_relative(dq, np.zeros((4, 4)))
     return -c.stiffness_jacobian[0], -c.damping_jacobian[0]
-
-
-def _result(step: int, time_s: float, end_time_s: float, c: WheelsetContact, irregularity: np.ndarray,
-            rail_offset: np.ndarray, rail_rate: np.ndarray) -> ContactResult:
-    return ContactResult(
-        step=int(step),
-        time_s=float(time_s),
-        end_time_s=float(end_time_s),
-        normal_force_N=c.normal_force_N,
-        longitudinal_force_N=c.longitudinal_force_N,
-        lateral_force_N=c.lateral_force_N,
-        spin_moment_Nm=c.spin_moment_Nm,
-        creepage_longitudinal=c.creepage_longitudinal,
-        creepage_lateral=c.creepage_lateral,
-        creepage_spin_per_m=c.creepage_spin_per_m,
-        semi_axis_a_m=c.semi_axis_a_m,
-        semi_axis_b_m=c.semi_axis_b_m,
-        saturation=c.saturation,
-        in_contact=c.in_contact,
-        generalized_force=c.generalized_force,
-        stiffness_jacobian=c.stiffness_jacobian,
-        damping_jacobian=c.damping_jacobian,
-        irregularity_m=np.ascontiguousarray(irregularity),
-        rail_offset=rail_offset,
-        rail_rate=rail_rate,
-    )
