@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import signal
 import sys
@@ -100,5 +101,9 @@ def main(args: argparse.Namespace) -> int:
                     pass
         finally:
             session.close()
+    # The process ends now: spare the interpreter's final garbage collections over every object
+    # (with numba's kernels and type system loaded they take 0.2–0.4 s, seconds on a busy
+    # machine) that would only delay whoever waits for the stop; reference counting still frees.
+    gc.freeze()
     print("railcosim track-service: stopped", flush=True)
     return 0
