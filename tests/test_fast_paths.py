@@ -207,6 +207,17 @@ def test_non_finite_positions_are_refused_not_tabulated() -> None:
 # ---------------------------------------------------------------- kernel cache
 
 
+def test_warm_up_compiles_every_per_step_kernel() -> None:
+    """TrackService calls it before announcing itself: no step pays for numba's compilation."""
+    from track_service import contact, irregularities
+    from track_service.model import warm_up
+
+    warm_up()
+    for compiled in (contact._on_track, contact._contact, contact._rail, contact._penetrations,
+                     irregularities._accumulate):
+        assert compiled.signatures, compiled
+
+
 @pytest.mark.slow
 def test_the_kernels_work_without_any_writable_cache_directory(tmp_path: Path) -> None:
     """numba refuses caching when no cache directory is writable; the kernels then compile in the

@@ -9,6 +9,7 @@ Conventions (signs, rail offsets, Jacobians): contact.py.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -147,6 +148,23 @@ class TrackModel:
         out = np.zeros((4, 4))
         out[:, 0] = -approach / m.cos_gamma
         return out
+
+
+def warm_up() -> float:
+    """Compile, or load from numba's on-disk cache, every kernel of the per-step path (a few
+    seconds once per machine, tens of ms after), so that no step of a run pays for it — a
+    service's first reply would otherwise miss its client's timeout on a fresh machine.
+    Returns the seconds taken."""
+    start = time.perf_counter()
+    model = TrackModel.from_config({"speed_mps": 10.0, "track": {
+        "lead_in_m": 1.0, "vertical": {"amplitude_m": 1e-3, "wavelength_m": 10.0},
+        "stochastic": {"spectrum": "fra", "track_class": 6, "bands": 2, "wavelength_max_m": 3.0}}})
+    zero = np.zeros((4, 4))
+    model.evaluate(0, 0.0, 1e-3, model.static_relative_displacement(), zero)  # irregularity, _on_track
+    model.rail_motion(0.0)  # _rail alone
+    model.evaluate_relative(zero, zero)  # _contact alone
+    model.contact_model.penetration_m(zero)
+    return time.perf_counter() - start
 
 
 def on_track_stiffness(

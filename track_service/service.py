@@ -129,6 +129,10 @@ class TrackService:
             [keys.ANY_RUN] if run_ids is None else list(dict.fromkeys(map(keys.validate_run_id, run_ids)))
         )
         self._declared: list[Any] = []
+        if model_factory is default_model_factory:  # compiled before the token goes up, so that
+            from track_service.model import warm_up  # a client that sees it is answered in time
+
+            warm_up()
         try:
             # Subscriber and queryable first, token last: a client that sees the token can send.
             for run in self.patterns:
