@@ -2,9 +2,11 @@
 
     .venv/bin/python -m track_service.bench
 
-prints the median µs per call of `TrackModel.evaluate` (the whole step: irregularities, rail
-offsets, contact, ContactResult) and of `ContactModel.evaluate` alone, on a harmonic track and a
-stochastic one, plus the cost of one elementary numpy operation on this machine for scale.
+prints the median µs per call (and the best of the 15 batches, for a busy machine) of
+`TrackModel.evaluate` — the whole step: irregularities, rail offsets, contact, ContactResult —
+on a harmonic track, a stochastic one and both behind a lead-in; of `ContactModel.evaluate`
+alone; and of encoding the contact reply. Also the first call in this process (compiling the
+kernels, or loading them from numba's cache) and, for scale, one elementary numpy operation.
 Timing lives here, never in the tests.
 """
 
@@ -30,17 +32,21 @@ STOCHASTIC: dict[str, Any] = {
     "speed_mps": 30.0,
     "track": {"stochastic": {"spectrum": "fra", "track_class": 5, "seed": 1}},
 }
+LEAD_IN: dict[str, Any] = {  # at t = 1 s the front wheelsets are inside the 50 m ramp
+    "speed_mps": 30.0,
+    "track": {"lead_in_m": 50.0, **HARMONIC["track"], **STOCHASTIC["track"]},
+}
 
 
-def _median_us(call: Callable[[int], object], repeats: int = 15, number: int = 200) -> float:
-    """Median over `repeats` batches of the mean µs of `number` calls."""
+def _timings_us(call: Callable[[int], object], repeats: int = 15, number: int = 200) -> tuple[float, float]:
+    """Median and minimum over `repeats` batches of the mean µs of `number` calls."""
     batches = []
     for r in range(repeats):
         t0 = time.perf_counter()
         for i in range(number):
             call(r * number + i)
         batches.append((time.perf_counter() - t0) / number * 1e6)
-    return statistics.median(batches)
+    return statistics.median(batches), min(batches)
 
 
 def _state(model: TrackModel, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -51,36 +57,68 @@ def _state(model: TrackModel, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return q, qd
 
 
-def contact_call_us(config: dict[str, Any] | None = None) -> float:
-    """Median µs of one `TrackModel.evaluate` (the call the track service makes every step),
-    for wheelsets riding on the rails at t = 1 s (communication step 1 ms)."""
-    model = TrackModel.from_config(config or HARMONIC)
+def _on_the_rails(config: dict[str, Any]) -> tuple[TrackModel, np.ndarray, np.ndarray]:
+    """The model and an absolute state riding on the rails at t = 1 s."""
+    model = TrackModel.from_config(config)
     dq, dv = _state(model)
     offset, rate = model.rail_motion(1.0)
-    q, qd = offset + dq, rate + dv
-    return _median_us(lambda i: model.evaluate(i, 1.0, 1.001, q, qd))
+    return model, offset + dq, rate + dv
 
 
-def contact_kernel_us(config: dict[str, Any] | None = None) -> float:
-    """Median µs of `ContactModel.evaluate` alone (no track, no ContactResult)."""
+def first_call_ms() -> float:
+    """ms of the first `TrackModel.evaluate` in this process: compiles the kernels, or loads
+    them from numba's on-disk cache (call before anything else evaluates)."""
+    model, q, qd = _on_the_rails(STOCHASTIC)
+    t0 = time.perf_counter()
+    model.evaluate(0, 1.0, 1.001, q, qd)
+    return (time.perf_counter() - t0) * 1e3
+
+
+def contact_call_us(config: dict[str, Any] | None = None) -> tuple[float, float]:
+    """µs of one `TrackModel.evaluate` (the call the track service makes every step), for
+    wheelsets riding on the rails at t = 1 s (communication step 1 ms)."""
+    model, q, qd = _on_the_rails(config or HARMONIC)
+    return _timings_us(lambda i: model.evaluate(i, 1.0, 1.001, q, qd))
+
+
+def contact_kernel_us(config: dict[str, Any] | None = None) -> tuple[float, float]:
+    """µs of `ContactModel.evaluate` alone (no track; a WheelsetContact)."""
     model = TrackModel.from_config(config or HARMONIC)
     q, qd = _state(model)
     cm, v = model.contact_model, model.speed_mps
-    yaw = qd[:, 3]
-    return _median_us(lambda i: cm.evaluate(q, qd, yaw, v))
+    yaw = qd[:, 3].copy()
+    return _timings_us(lambda i: cm.evaluate(q, qd, yaw, v))
+
+
+def reply_encode_us() -> tuple[float, float]:
+    """µs of encoding a `TrackModel.evaluate` result as the service's contact reply."""
+    from track_service.protocol import ContactReplyEncoder
+
+    model, q, qd = _on_the_rails(HARMONIC)
+    result, encoder = model.evaluate(0, 1.0, 1.001, q, qd), ContactReplyEncoder("bench")
+    return _timings_us(lambda i: encoder.encode(result, 1_000_000_000, 1_001_000_000, i))
 
 
 def numpy_op_us() -> float:
     """Median µs of one elementwise numpy multiplication of two (4, 2) arrays (the unit of cost)."""
     a = np.ones((4, 2))
-    return _median_us(lambda i: a * a, number=2000)
+    return _timings_us(lambda i: a * a, number=2000)[0]
 
 
 def main() -> None:
-    print(f"one numpy op on a (4, 2) array:        {numpy_op_us():7.2f} µs")
-    print(f"ContactModel.evaluate, harmonic track:  {contact_kernel_us():7.1f} µs")
-    print(f"TrackModel.evaluate, harmonic track:    {contact_call_us():7.1f} µs")
-    print(f"TrackModel.evaluate, stochastic track:  {contact_call_us(STOCHASTIC):7.1f} µs")
+    print(f"first evaluate in this process (compile or cache load): {first_call_ms():8.1f} ms")
+    print(f"one numpy op on a (4, 2) array:             {numpy_op_us():7.2f} µs")
+    rows = (
+        ("ContactModel.evaluate, harmonic track:", contact_kernel_us),
+        ("TrackModel.evaluate, harmonic track:", contact_call_us),
+        ("TrackModel.evaluate, stochastic track:", lambda: contact_call_us(STOCHASTIC)),
+        ("TrackModel.evaluate, both behind a lead-in:", lambda: contact_call_us(LEAD_IN)),
+        ("contact reply encoding:", reply_encode_us),
+    )
+    print(f"{'':44s} {'median':>7s} {'best':>7s}  (µs)")
+    for label, timing in rows:
+        median, best = timing()
+        print(f"{label:44s} {median:7.1f} {best:7.1f}")
 
 
 if __name__ == "__main__":
