@@ -121,8 +121,9 @@ def _write_spec(spec: SweepSpec, out_dir: Path) -> None:
     (out_dir / SPEC_NAME).write_text(json.dumps(data, indent=2) + "\n")
 
 
-def _progress_line(done: int, total: int, case: Case, row: Mapping[str, str]) -> str:
-    line = f"[{done}/{total}] {case.id} {case.label()}: {row.get('status')}"
+def _progress_line(done: int, failed: int, total: int, case: Case, row: Mapping[str, str]) -> str:
+    counts = f"{done}/{total}" + (f", {failed} failed" if failed else "")
+    line = f"[{counts}] {case.id} {case.label()}: {row.get('status')}"
     if row.get("wall_s"):
         line += f" in {float(row['wall_s']):.1f} s"
     if row.get("status") == "completed" and row.get("carbody.z.amplitude"):
@@ -165,7 +166,8 @@ def _run_cases(spec: SweepSpec, todo: list[Case], out_dir: Path, rows: dict[str,
                     report.completed += 1
                 else:
                     report.failed += 1
-                print(_progress_line(finished, len(todo), case, rows[case.id]), file=log, flush=True)
+                print(_progress_line(finished, report.failed, len(todo), case, rows[case.id]),
+                      file=log, flush=True)
         except KeyboardInterrupt:
             for future in futures:
                 future.cancel()

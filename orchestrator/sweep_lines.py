@@ -27,8 +27,11 @@ SHOWN_DOFS: dict[str, tuple[str, ...]] = {
     "bogie1": ("z", "roll", "pitch"),
     "wheelset1": ("z", "y", "roll", "yaw"),
 }
-PEAK_SHARE = 0.1  # a local maximum below this share of the line's largest value is not a peak
+PEAK_SHARE = 0.1  # of the DOF's largest value, and of its own height above the valleys around it
 EXCITED_FLOOR = 1e-9  # m or rad: a DOF whose response stays below this is not excited
+# nor is a DOF whose response stays below this share of the line's largest one (m, rad taken as
+# m per m): what the wavelength filters out (car body pitch at 7.5 m) is transient residue
+NOT_EXCITED_SHARE = 1e-3
 
 
 @dataclass
@@ -82,20 +85,29 @@ def _fit_peak(x: np.ndarray, y: np.ndarray, i: int) -> float:
     return float(np.clip(-coeffs[1] / (2 * coeffs[0]), x[i - 1], x[i + 1]))
 
 
-def peaks(x: np.ndarray, y: np.ndarray) -> list[int]:
-    """Interior local maxima at least PEAK_SHARE of the largest (an end of the speed range is
-    no peak: at low speed the response tends to the rail's own, quasi-statically)."""
-    good = np.isfinite(y)
-    if not good.any() or np.nanmax(y) < EXCITED_FLOOR:
+def _prominence(y: np.ndarray, i: int) -> float:
+    """How far y[i] stands above the higher of the two valleys that separate it from higher
+    ground (or the ends of the range) on either side."""
+    bases = []
+    for step in (-1, 1):
+        j, low = i, y[i]
+        while 0 <= j + step < len(y) and y[j + step] <= y[i]:
+            j += step
+            low = min(low, y[j])
+        bases.append(low)
+    return float(y[i] - max(bases))
+
+
+def peaks(y: np.ndarray, floor: float) -> list[int]:
+    """Interior local maxima that are resonances: above `floor`, at least PEAK_SHARE of the
+    largest, and standing PEAK_SHARE of their height above the valleys around them (an end of the
+    range is no peak: at low speed the response tends to the rail's own, quasi-statically)."""
+    top = float(np.max(y)) if len(y) else 0.0
+    if top < max(floor, EXCITED_FLOOR):
         return []
-    top = float(np.nanmax(y))
-    out = []
-    for i in range(1, len(y) - 1):
-        if not good[i - 1:i + 2].all():
-            continue
-        if y[i] > y[i - 1] and y[i] >= y[i + 1] and y[i] >= PEAK_SHARE * top:
-            out.append(i)
-    return out
+    return [i for i in range(1, len(y) - 1)
+            if y[i] > y[i - 1] and y[i] >= y[i + 1] and y[i] >= PEAK_SHARE * top
+            and _prominence(y, i) >= PEAK_SHARE * y[i]]
 
 
 def _nearest(critical: Sequence[CriticalSpeed], analysis: str, body: str, dof: str,
@@ -108,12 +120,16 @@ def resonances(lines: Sequence[Line]) -> list[dict[str, Any]]:
     """Every peak of every shown DOF on every line, with the nearest critical speeds."""
     out = []
     for line in lines:
-        for name, y in line.amplitude.items():
+        scale = max((float(np.nanmax(y)) for y in line.amplitude.values() if np.isfinite(y).any()),
+                    default=0.0)
+        for name, y_all in line.amplitude.items():
             body, dof = name.split(".")
-            for i in peaks(line.speeds_kmh, y):
-                fit = _fit_peak(line.speeds_kmh, y, i)
+            good = np.isfinite(y_all)  # failed cases leave gaps; the peaks are sought across them
+            x, y = line.speeds_kmh[good], y_all[good]
+            for i in peaks(y, NOT_EXCITED_SHARE * scale):
+                fit = _fit_peak(x, y, i)
                 row: dict[str, Any] = {"line": line.label, "dof": name,
-                                       "peak_speed_kmh": float(line.speeds_kmh[i]),
+                                       "peak_speed_kmh": float(x[i]),
                                        "fitted_peak_speed_kmh": fit, "amplitude": float(y[i])}
                 for analysis in ("on-track", "free"):
                     near = _nearest(line.critical, analysis, body, dof, fit)

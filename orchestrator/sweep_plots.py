@@ -51,7 +51,7 @@ def _panel(ax: object, lines: Sequence[Line], body: str, dof: str) -> None:
         ax.set_yscale("log")
         ax.set_ylim(top * 1e3 / DYNAMIC_RANGE, top * 1e3 * 2)
     else:
-        ax.text(0.5, 0.5, "not excited", transform=ax.transAxes, ha="center", color="grey")
+        ax.text(0.5, 0.7, "not excited", transform=ax.transAxes, ha="center", color="grey")
 
 
 def plot_amplitudes(lines: Sequence[Line], out_dir: Path, title: str) -> list[Path]:

@@ -111,6 +111,18 @@ def test_packaged_sweep_loads_and_every_case_is_valid() -> None:
     assert len(check_cases(spec)) == len(spec.cases)
 
 
+def test_resonance_peaks_ignore_wiggles_ends_and_unexcited_dofs() -> None:
+    from orchestrator.sweep_lines import peaks
+
+    speeds = np.arange(10.0, 80.0, 2.5)
+    resonance = 1.0 / np.hypot(1 - (speeds / 32.0) ** 2, 0.15 * speeds / 32.0)  # one at 32 km/h
+    assert [speeds[i] for i in peaks(resonance, floor=0.0)] == [32.5]
+    wiggle = 1.0 + 0.002 * np.sin(speeds)  # a wheelset riding the rail: no resonance
+    assert peaks(wiggle, floor=0.0) == []
+    assert peaks(1e-7 * resonance, floor=1e-6) == []  # below the line's excited floor
+    assert peaks(-speeds, floor=0.0) == []  # largest at the low-speed end: quasi-static
+
+
 # --- running on Dask ------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
