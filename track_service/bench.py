@@ -5,8 +5,8 @@
 prints the median µs per call (and the best of the 15 batches, for a busy machine) of
 `TrackModel.evaluate` — the whole step: irregularities, rail offsets, contact, ContactResult —
 on a harmonic track, a stochastic one and both behind a lead-in; of `ContactModel.evaluate`
-alone; and of encoding the contact reply. Also the first call in this process (compiling the
-kernels, or loading them from numba's cache) and, for scale, one elementary numpy operation.
+alone; and of encoding the contact reply. Also `model.warm_up()` as the first call (compiling
+the kernels, or loading them from numba's cache) and, for scale, one elementary numpy operation.
 Timing lives here, never in the tests.
 """
 
@@ -65,13 +65,12 @@ def _on_the_rails(config: dict[str, Any]) -> tuple[TrackModel, np.ndarray, np.nd
     return model, offset + dq, rate + dv
 
 
-def first_call_ms() -> float:
-    """ms of the first `TrackModel.evaluate` in this process: compiles the kernels, or loads
-    them from numba's on-disk cache (call before anything else evaluates)."""
-    model, q, qd = _on_the_rails(STOCHASTIC)
-    t0 = time.perf_counter()
-    model.evaluate(0, 1.0, 1.001, q, qd)
-    return (time.perf_counter() - t0) * 1e3
+def warm_up_ms() -> float:
+    """ms of `model.warm_up()` as the first call in this process: compiles every per-step kernel,
+    or loads them from numba's on-disk cache."""
+    from track_service.model import warm_up
+
+    return warm_up() * 1e3
 
 
 def contact_call_us(config: dict[str, Any] | None = None) -> tuple[float, float]:
@@ -106,7 +105,7 @@ def numpy_op_us() -> float:
 
 
 def main() -> None:
-    print(f"first evaluate in this process (compile or cache load): {first_call_ms():8.1f} ms")
+    print(f"warm_up, first in this process (compile or cache load): {warm_up_ms():8.1f} ms")
     print(f"one numpy op on a (4, 2) array:             {numpy_op_us():7.2f} µs")
     rows = (
         ("ContactModel.evaluate, harmonic track:", contact_kernel_us),
