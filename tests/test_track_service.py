@@ -397,9 +397,13 @@ def test_service_in_its_own_process_and_sigint_stops_it() -> None:
 
 def test_sigterm_stops_the_service_process_and_its_token_goes() -> None:
     proc, endpoint = start_service_process("--run-id", "term-run")
+    # The watcher is a peer: a connect-only session defaults to client mode, and a client whose
+    # only link is the peer that closes can miss that peer's last DELETE (seen 2 of 5 times).
+    watcher = build_config(connect=[endpoint])
+    watcher.insert_json5("mode", '"peer"')
     try:
         with (
-            open_session(build_config(connect=[endpoint])) as session,
+            open_session(watcher) as session,
             TrackClient(session, "term-run", TIMEOUT_S) as client,
         ):
             client.wait_until_alive(10.0)
