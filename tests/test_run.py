@@ -50,7 +50,8 @@ def test_run_over_in_process_zenoh_records_every_topic_every_step(tmp_path: Path
     out = tmp_path / "run.mcap"
     result = execute(RunOptions("default", ["run.track_length_m=3"], out=out, progress=False))
     assert result.ok, result.message
-    assert result.steps_done == result.steps_planned == math.ceil(3.0 / (59 / 3.6) / 0.001)
+    step_s = load_scenario("default").run["communication_step_s"]
+    assert result.steps_done == result.steps_planned == math.ceil(3.0 / (59 / 3.6) / step_s)
     messages, schemas, metadata = _read(out)
     assert set(messages) == TOPICS
     for topic, items in messages.items():
@@ -170,7 +171,8 @@ def test_run_stops_when_the_track_service_stops_answering(tmp_path: Path) -> Non
     out = tmp_path / "stalled.mcap"
     try:
         t0 = time.monotonic()
-        result = execute(RunOptions("default", ["run.track_length_m=10", "run.service_timeout_s=1.0"],
+        result = execute(RunOptions("default", ["run.track_length_m=10", "run.service_timeout_s=1.0",
+                                                "run.communication_step_s=0.001", "run.substeps=10"],
                                     out=out, connect=[endpoint], progress=False))
         elapsed = time.monotonic() - t0
     finally:
