@@ -16,6 +16,7 @@ import resource
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from operator import attrgetter
 from typing import Any, BinaryIO
 
 import numpy as np
@@ -54,6 +55,12 @@ _TRANS = _IRR + 16                         # frame translations (3, 7)
 _ROT = _TRANS + 3 * N_FRAMES               # frame rotations (4, 7)
 _IDX = _ROT + 4 * N_FRAMES                 # IndexCalculator.values
 _TRUE, _FALSE = b"true", b"false"
+# ContactResult fields of the step vector after the 75 outputs, in its order
+WHEEL_ARRAYS = ("normal_force_N", "longitudinal_force_N", "lateral_force_N", "spin_moment_Nm",
+                "creepage_longitudinal", "creepage_lateral", "creepage_spin_per_m",
+                "semi_axis_a_m", "semi_axis_b_m", "saturation")
+VECTOR_ARRAYS = (*WHEEL_ARRAYS, "generalized_force", "irregularity_m")
+_vector_arrays = attrgetter(*VECTOR_ARRAYS)
 
 
 @dataclass
@@ -250,25 +257,26 @@ class McapRun:
     # -- per step --------------------------------------------------------------------------
 
     def write(self, step: int, time_ns: int, outputs: np.ndarray, contact: ContactResult,
-              cosim_json: bytes, track_position_m: float) -> None:
-        """Every topic of one step; `cosim_json` is the /cosim/step message, already encoded."""
+              cosim_json: bytes, track_position_m: float,
+              vector_parts: Sequence[np.ndarray] | None = None) -> None:
+        """Every topic of one step; `cosim_json` is the /cosim/step message, already encoded.
+
+        `vector_parts`: the outputs and VECTOR_ARRAYS flattened, in fewer, longer pieces when
+        the caller has them so (the ring's slots): a concatenation of 5 pieces instead of 15.
+        """
         cosim_channel = self._cosim_channel
         if cosim_channel is None:
             # registers a schema and channel before the sink sees any step: safe with the thread
             cosim_channel = self._setup_cosim(cosim_json)
         self.indices.step(outputs, contact)
         self._frames.update(outputs, track_position_m)
-        c = contact
-        np.concatenate((  # axis=None flattens each array: no per-array ravel()
-            outputs,
-            c.normal_force_N, c.longitudinal_force_N, c.lateral_force_N, c.spin_moment_Nm,
-            c.creepage_longitudinal, c.creepage_lateral, c.creepage_spin_per_m, c.semi_axis_a_m,
-            c.semi_axis_b_m, c.saturation, c.generalized_force, c.irregularity_m,
-            self._frames.values, self.indices.values,
-        ), axis=None, out=self._vec)
+        parts = (outputs, *_vector_arrays(contact)) if vector_parts is None else vector_parts
+        # axis=None flattens each array: no per-array ravel()
+        np.concatenate((*parts, self._frames.values, self.indices.values), axis=None,
+                       out=self._vec)
         tokens = number_tokens(self._vec)
         tokens.append(_timestamp_token(time_ns))
-        tokens.extend([_TRUE if b else _FALSE for b in c.in_contact.ravel().tolist()])
+        tokens.extend([_TRUE if b else _FALSE for b in contact.in_contact.ravel().tolist()])
 
         messages = [(cid, tpl.fill(tokens)) for cid, tpl in self._topics]
         messages.append((cosim_channel, cosim_json))

@@ -82,7 +82,8 @@ class _Server:
         try:
             while n < end:
                 step, time_ns, position, slot, cosim_json = ring.take(n)
-                run.write(step, time_ns, slot.outputs, slot.contact, cosim_json, position)
+                run.write(step, time_ns, slot.outputs, slot.contact, cosim_json, position,
+                          slot.vector_parts)
                 ring.release(n)  # only now may the stepping side reuse the slot
                 n += 1
         except BaseException:

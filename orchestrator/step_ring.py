@@ -32,6 +32,7 @@ from operator import attrgetter
 
 import numpy as np
 
+from orchestrator.mcap_run import WHEEL_ARRAYS
 from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, ContactResult
 
 N_OUTPUTS = 75
@@ -48,6 +49,10 @@ OUTPUTS_OFFSET = _HEAD.size
 CONTACT_OFFSET = OUTPUTS_OFFSET + N_OUTPUTS * 8
 COSIM_OFFSET = CONTACT_OFFSET + sum(math.prod(shape) * d.itemsize
                                     for (_, shape), d in zip(_FIELDS, _DTYPES, strict=True))
+# the outputs and the per-wheel fields are adjacent in a slot: one piece of the engine's vector
+if tuple(ARRAY_FIELDS)[:len(WHEEL_ARRAYS)] != WHEEL_ARRAYS:
+    raise ImportError("step_ring: ARRAY_FIELDS no longer starts with mcap_run.WHEEL_ARRAYS")
+_LEAD = N_OUTPUTS + sum(math.prod(ARRAY_FIELDS[name]) for name in WHEEL_ARRAYS)
 
 
 def ring_bytes(n_slots: int) -> int:
@@ -149,7 +154,7 @@ class RingWriter(_Ring):
 class Step:
     """One slot as the reader sees it: views into shared memory, valid until `release`."""
 
-    __slots__ = ("contact", "outputs", "start")
+    __slots__ = ("contact", "outputs", "start", "vector_parts")
 
     def __init__(self, buf: memoryview, start: int) -> None:
         self.start = start
@@ -161,6 +166,10 @@ class Step:
             arrays[name] = np.frombuffer(buf, dtype, count, offset).reshape(shape)
             offset += count * dtype.itemsize
         self.contact = ContactResult(step=0, time_s=0.0, end_time_s=0.0, **arrays)
+        # mcap_run's step vector in 3 pieces: outputs + per-wheel fields, generalized, irregularity
+        self.vector_parts = (np.frombuffer(buf, _F64, _LEAD, start + OUTPUTS_OFFSET),
+                             arrays["generalized_force"].reshape(-1),
+                             arrays["irregularity_m"].reshape(-1))
 
 
 class RingReader(_Ring):
