@@ -139,7 +139,7 @@ def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[
     from track_service.model import TrackModel
 
     if scenario.coupling == "monolithic" or options.transport == "direct":
-        yield InProcessContact(TrackModel.from_config(track_config))
+        yield InProcessContact(TrackModel.from_config(track_config)), None
         return
     from track_service.client import TrackClient, TrackServiceError
     from track_service.zenoh_config import build_config, open_session
@@ -155,7 +155,7 @@ def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[
             except TrackServiceError as exc:
                 where = ", ".join(options.connect) or str(options.zenoh_config)
                 raise CommandError(f"track service at {where}: {exc}") from None
-            yield client
+            yield client, session
         return
     from track_service.service import TrackService
 
@@ -165,7 +165,30 @@ def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[
           TrackClient(session, run_id, timeout_s) as client):
         client.wait_until_alive(timeout_s)
         client.configure(track_config)
-        yield client
+        yield client, session
+
+
+class _StatePublisher:
+    """The vehicle state of every step on railcosim/<run_id>/vehicle/state, for live watchers.
+
+    A live view, not a record (the MCAP file is the record): dropped under congestion rather
+    than slowing the run."""
+
+    def __init__(self, session: Any, run_id: str) -> None:
+        import zenoh
+
+        from track_service import keys
+        from track_service.protocol import VehicleStateEncoder
+
+        self._encoder = VehicleStateEncoder(run_id)
+        self._pub = session.declare_publisher(keys.vehicle_state_key(run_id), express=True,
+                                              congestion_control=zenoh.CongestionControl.DROP)
+
+    def publish(self, step: int, time_ns: int, outputs: np.ndarray) -> None:
+        self._pub.put(bytes(self._encoder.encode(step, time_ns, outputs)))
+
+    def close(self) -> None:
+        self._pub.undeclare()
 
 
 def _summary_peaks(peak: np.ndarray) -> dict[str, dict[str, float]]:
@@ -214,8 +237,9 @@ def execute(options: RunOptions) -> RunResult:
         except VehicleFMUError as exc:
             raise CommandError(f"vehicle FMU: {exc}") from None
         modal = modal_analysis(M, C, K).to_json()
-        with _contact_source(scenario, options, track_config, run_id) as source:
+        with _contact_source(scenario, options, track_config, run_id) as (source, session):
             sim, u0 = make_simulator(scenario, fmu, source, M, C, K, gravity)
+            live = _StatePublisher(session, run_id) if session is not None else None
             recorder = Recorder(out, scenario=scenario.data, modal=modal,
                                 versions=versions(fmu_path),
                                 wheelset_x_m=wheelset_positions_m(params)) if out else None
@@ -226,6 +250,8 @@ def execute(options: RunOptions) -> RunResult:
             try:
                 for n in range(n_steps):
                     rec = sim.step(n)
+                    if live is not None:
+                        live.publish(rec.step, rec.time_ns, rec.outputs)
                     peak = np.maximum(peak, np.abs(rec.outputs[: v.N_DOF] - u0))
                     loss_steps += int(not np.all(rec.contact.in_contact))
                     if recorder is not None:
@@ -248,6 +274,8 @@ def execute(options: RunOptions) -> RunResult:
             finally:
                 if hasattr(sim, "close"):
                     sim.close()
+                if live is not None:
+                    live.close()
                 result.loop_s = time.perf_counter() - loop_start
                 result.wall_s = time.perf_counter() - started
                 result.peaks = _summary_peaks(peak)

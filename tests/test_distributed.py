@@ -144,3 +144,38 @@ def test_two_hosts_in_network_namespaces_with_a_router_between(in_process: Path,
     assert proc.returncode == 0, proc.stderr + proc.stdout
     assert "completed" in proc.stdout and time.monotonic() - t0 < 120
     _same_run(in_process, out)
+
+
+def test_other_processes_can_watch_the_vehicle_state_live(tmp_path: Path) -> None:
+    """Every step's state is published on railcosim/<run_id>/vehicle/state and equals the
+    recording's."""
+    import threading
+
+    from track_service import keys
+    from track_service.protocol import decode_vehicle_state
+    from track_service.zenoh_config import build_config, open_session
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    states: list = []
+    lock = threading.Lock()
+    out = tmp_path / "watched.mcap"
+    with _process([sys.executable, "-m", "track_service", "--listen", endpoint], "listening"):
+        watcher = build_config(connect=[endpoint])
+        watcher.insert_json5("mode", '"peer"')
+        with open_session(watcher) as session:
+            def keep(sample) -> None:
+                with lock:
+                    states.append(decode_vehicle_state(sample.payload.to_bytes(), "watched"))
+
+            sub = session.declare_subscriber(keys.vehicle_state_key("watched"), keep)
+            time.sleep(0.5)  # the subscription reaches the network before the run starts
+            result = execute(RunOptions("mode4-bogie-roll", OVERRIDES, out=out, connect=[endpoint],
+                                        run_id="watched", progress=False))
+            time.sleep(0.5)
+            sub.undeclare()
+    assert result.ok
+    trace = trace_from_recording(out)
+    assert len(states) == result.steps_done == len(trace.time_ns)
+    steps = [s.header.step for s in states]
+    assert steps == sorted(steps) == list(range(result.steps_done))
+    np.testing.assert_array_equal(np.array([s.displacement for s in states]), trace.displacement)

@@ -34,6 +34,11 @@ def contact_reply_key(run: str) -> str:
     return f"{PREFIX}/{run}/track/contact/reply"
 
 
+def vehicle_state_key(run: str) -> str:
+    """pub/sub, orchestrator → live subscribers: all 25 DOFs (and rates) each step."""
+    return f"{PREFIX}/{run}/vehicle/state"
+
+
 def irregularity_key(run: str) -> str:
     """pub/sub, service → live subscribers: the irregularity under every wheel, each step."""
     return f"{PREFIX}/{run}/track/irregularity"

@@ -36,6 +36,7 @@ class Kind(IntEnum):
     CONTACT_REPLY = 4
     ERROR_REPLY = 5
     IRREGULARITY = 6
+    VEHICLE_STATE = 7
 
 
 class ErrorCode(IntEnum):
@@ -134,6 +135,8 @@ if set(BOOL_FIELDS) != {"in_contact"}:
     raise ImportError("the contact reply decoder knows one bool field, in_contact")
 _IN_CONTACT = FIELD_SLICES["in_contact"]  # the reply body is ContactResult's buffer (FIELD_SLICES)
 IRREGULARITY_LAYOUT = _layout([("irregularity_m", ARRAY_FIELDS["irregularity_m"])])
+# the orchestrator's live vehicle state: 25 displacements, 25 velocities, 25 accelerations
+VEHICLE_STATE_LAYOUT = _layout([("displacement", (25,)), ("velocity", (25,)), ("acceleration", (25,))])
 
 
 def _body_size(layout: tuple[FieldLayout, ...]) -> int:
@@ -144,6 +147,7 @@ FIXED_BODY_SIZE: dict[Kind, int] = {
     Kind.CONTACT_REQUEST: _body_size(REQUEST_LAYOUT),  # 256
     Kind.CONTACT_REPLY: _body_size(REPLY_LAYOUT),  # 2240
     Kind.IRREGULARITY: _body_size(IRREGULARITY_LAYOUT),  # 128
+    Kind.VEHICLE_STATE: _body_size(VEHICLE_STATE_LAYOUT),  # 600
 }
 MAX_JSON_BODY = 1 << 20  # configure bodies are small; refuse anything absurd
 ERROR_CODE = struct.Struct("<I")
@@ -485,6 +489,46 @@ def decode_irregularity(data: bytes, run_id: str) -> Irregularity:
     values = np.frombuffer(data, dtype=F64, offset=HEADER_SIZE).copy()
     _check_finite(values, _IRREGULARITY_SLICES, "irregularity")
     return Irregularity(header, values.reshape(IRREGULARITY_LAYOUT[0].shape))
+
+
+# ---------------------------------------------------------------- vehicle state (live)
+
+
+class VehicleState(NamedTuple):
+    header: Header
+    displacement: np.ndarray  # (25,) DOF order of DESIGN.md, m / rad
+    velocity: np.ndarray
+    acceleration: np.ndarray
+
+
+_VEHICLE_STATE_SLICES = _slices(VEHICLE_STATE_LAYOUT)
+
+
+class VehicleStateEncoder:
+    """The orchestrator's per-step vehicle state for live subscribers (…/vehicle/state)."""
+
+    def __init__(self, run_id: str) -> None:
+        self.run_id = run_id
+        self._buf = bytearray(HEADER_SIZE + FIXED_BODY_SIZE[Kind.VEHICLE_STATE])
+        self._values = np.frombuffer(self._buf, dtype=F64, offset=HEADER_SIZE)
+
+    def encode(self, step: int, time_ns: int, outputs: np.ndarray) -> bytearray:
+        """`outputs`: the FMU's 75 outputs (displacements, velocities, accelerations)."""
+        if np.shape(outputs) != (75,):
+            raise BadSizeError(f"vehicle state has shape {np.shape(outputs)}, expected (75,)")
+        self._values[...] = outputs
+        _check_finite(self._values, _VEHICLE_STATE_SLICES, "vehicle state")
+        _pack_header(self._buf, Kind.VEHICLE_STATE, self.run_id, step, time_ns, time_ns, 0,
+                     FIXED_BODY_SIZE[Kind.VEHICLE_STATE])
+        return self._buf
+
+
+def decode_vehicle_state(data: bytes, run_id: str) -> VehicleState:
+    header = decode_header(data, Kind.VEHICLE_STATE)
+    check_run(header, run_id)
+    values = np.frombuffer(data, dtype=F64, offset=HEADER_SIZE).copy()
+    _check_finite(values, _VEHICLE_STATE_SLICES, "vehicle state")
+    return VehicleState(header, values[:25], values[25:50], values[50:])
 
 
 # ---------------------------------------------------------------- error reply
