@@ -45,10 +45,10 @@ def test_with_libcosims_step_sizes_the_trajectories_are_identical(libcosim_trace
                                                                   monkeypatch) -> None:
     from vehicle_fmu.runtime import VehicleFMU
 
-    step_ns = 1_000_000
     exact = VehicleFMU.do_step
 
     def libcosim_style(self, time_s: float, step_s: float) -> None:
+        step_ns = round(step_s * 1e9)
         n = round(time_s / step_s)
         start, end = n * step_ns / 1e9, (n + 1) * step_ns / 1e9
         exact(self, start, end - start)
