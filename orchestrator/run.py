@@ -172,7 +172,8 @@ class _StatePublisher:
     """The vehicle state of every step on railcosim/<run_id>/vehicle/state, for live watchers.
 
     A live view, not a record (the MCAP file is the record): dropped under congestion rather
-    than slowing the run."""
+    than slowing the run, and batched (not express): an express put writes to the socket in the
+    stepping thread, measured ~100 µs more per step over TCP."""
 
     def __init__(self, session: Any, run_id: str) -> None:
         import zenoh
@@ -181,7 +182,7 @@ class _StatePublisher:
         from track_service.protocol import VehicleStateEncoder
 
         self._encoder = VehicleStateEncoder(run_id)
-        self._pub = session.declare_publisher(keys.vehicle_state_key(run_id), express=True,
+        self._pub = session.declare_publisher(keys.vehicle_state_key(run_id), express=False,
                                               congestion_control=zenoh.CongestionControl.DROP)
 
     def publish(self, step: int, time_ns: int, outputs: np.ndarray) -> None:
