@@ -102,6 +102,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-id", help="Zenoh run id (default: scenario name plus a random suffix)")
     p.add_argument("--no-record", action="store_true", help="run without writing a recording")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="also serve the run to Foxglove while it records (WebSocket, "
+                        "ws://127.0.0.1:PORT, default port 8765; Open connection → Foxglove "
+                        "WebSocket in the app)")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("sweep", help="a grid of scenario variations on Dask, one recording each",
@@ -213,7 +217,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     options = RunOptions(scenario=args.scenario, overrides=args.overrides, out=args.out,
                          force=args.force, connect=args.connect, zenoh_config=args.zenoh_config,
                          run_id=args.run_id, progress=False if args.quiet else None,
-                         record=False if args.no_record else None)
+                         record=False if args.no_record else None, live_port=args.live)
     result = execute(options)
     print(format_summary(result))
     return 0 if result.ok else 1

@@ -78,6 +78,7 @@ class RunConfig:
     chunk_size: int = 1024 * 1024
     fast_append: bool = True
     background: bool = False  # compress on a worker thread (only used in the caller's process)
+    live_port: int | None = None  # also serve every message to Foxglove's WebSocket protocol
 
 
 @dataclass
@@ -177,7 +178,13 @@ class McapRun:
         self._steps = 0
         self._message_count = 0
         self._cosim_channel: int | None = None
+        self._schema_of: dict[int, Mapping[str, Any]] = {}
+        self._live = None
         try:
+            if config.live_port is not None:
+                from orchestrator.foxglove_live import LiveSink
+
+                self._live = LiveSink(config.live_port)
             self._writer = Writer(file, chunk_size=config.chunk_size,
                                   compression=CompressionType.ZSTD, index_types=IndexType.ALL,
                                   use_chunking=True, use_statistics=True, use_summary_offsets=True)
@@ -200,12 +207,17 @@ class McapRun:
     # -- setup -----------------------------------------------------------------------------
 
     def _schema(self, schema: Mapping[str, Any]) -> int:
-        return self._writer.register_schema(name=schema["title"], encoding="jsonschema",
-                                            data=schemas.schema_bytes(schema))
+        schema_id = self._writer.register_schema(name=schema["title"], encoding="jsonschema",
+                                                 data=schemas.schema_bytes(schema))
+        self._schema_of[schema_id] = schema
+        return schema_id
 
     def _channel(self, topic: str, schema_id: int, **metadata: str) -> int:
-        return self._writer.register_channel(topic=topic, message_encoding="json",
-                                             schema_id=schema_id, metadata=metadata)
+        channel_id = self._writer.register_channel(topic=topic, message_encoding="json",
+                                                   schema_id=schema_id, metadata=metadata)
+        if self._live is not None:
+            self._live.add_channel(channel_id, topic, self._schema_of[schema_id])
+        return channel_id
 
     def _setup_channels(self, track_length_m: float | None, geometry: SceneGeometry) -> None:
         n_numbers = _IDX + len(self.indices.values)
@@ -281,6 +293,8 @@ class McapRun:
         messages = [(cid, tpl.fill(tokens)) for cid, tpl in self._topics]
         messages.append((cosim_channel, cosim_json))
         self._sink.append(time_ns, step & 0xFFFFFFFF, messages)  # flushes every flush_every_s
+        if self._live is not None:
+            self._live.log(time_ns, messages)
         self._message_count += len(messages)
         self._steps += 1
 
@@ -306,6 +320,8 @@ class McapRun:
         """Index summary (and `summary`) as metadata, then Data End, summary section, footer."""
         try:
             self._sink.close()
+            if self._live is not None:
+                self._live.close()
             self._writer.add_metadata("indices", json_metadata(self.indices.summary()))
             if summary is not None:
                 self._writer.add_metadata("summary", json_metadata(summary))

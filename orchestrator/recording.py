@@ -133,6 +133,7 @@ class Recorder:
         background: bool = True,
         process: bool = True,
         ring_slots: int = DEFAULT_SLOTS,
+        live_port: int | None = None,
     ) -> None:
         """`index_calculator` defaults to one built from scenario run.communication_step_s and
         run.speed_kmh (static wheel loads from the first step). `motion_scale` exaggerates the
@@ -140,7 +141,8 @@ class Recorder:
 
         Where the work runs: `process=True` (default) in a recorder process fed through a ring of
         `ring_slots` steps; `process=False` on a worker thread of this process; `background=False`
-        all in the caller's thread (the file then grows exactly as the steps come)."""
+        all in the caller's thread (the file then grows exactly as the steps come).
+        `live_port`: also serve every message to Foxglove over its WebSocket protocol there."""
         self.path = Path(path)
         self.part_path = self.path.with_suffix(self.path.suffix + ".part")
         self.indices = index_calculator or _default_index_calculator(scenario)
@@ -156,7 +158,7 @@ class Recorder:
             track_length_m=_scenario_get(scenario, "run.track_length_m"),
             flush_every_s=flush_every_s, motion_scale=motion_scale, geometry=geometry,
             chunk_size=chunk_size, fast_append=fast_append,
-            background=background and not use_process)
+            background=background and not use_process, live_port=live_port)
         self._closed = False
         self._last_time_ns = -1
         self._cosim_keys: frozenset[str] | None = None

@@ -36,6 +36,7 @@ class RunOptions:
     transport: str = "zenoh"  # "zenoh": over Zenoh (in-process service unless connect); "direct"
     progress: bool | None = None  # None: when stderr is a terminal
     record: bool | None = None  # None: as the scenario says
+    live_port: int | None = None  # serve the run to Foxglove's WebSocket protocol while recording
 
 
 @dataclass
@@ -213,6 +214,8 @@ def execute(options: RunOptions) -> RunResult:
     except ScenarioError as exc:
         raise CommandError(f"scenario: {exc}") from None
     record = scenario.data["output"]["record"] if options.record is None else options.record
+    if options.live_port is not None and not record:
+        raise CommandError("--live serves what is recorded: it cannot be combined with --no-record")
     out = resolve_output(scenario, options) if record else None
     if scenario.vehicle_fmu:
         try:
@@ -243,7 +246,8 @@ def execute(options: RunOptions) -> RunResult:
             live = _StatePublisher(session, run_id) if session is not None else None
             recorder = Recorder(out, scenario=scenario.data, modal=modal,
                                 versions=versions(fmu_path),
-                                wheelset_x_m=wheelset_positions_m(params)) if out else None
+                                wheelset_x_m=wheelset_positions_m(params),
+                                live_port=options.live_port) if out else None
             result = RunResult(scenario, out, 0, n_steps, "completed")
             peak = np.zeros(v.N_DOF)
             loss_steps = 0

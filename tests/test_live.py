@@ -1,0 +1,106 @@
+"""`railcosim run --live`: the run is served to Foxglove's WebSocket protocol while it records."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import socket
+import struct
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from orchestrator.run import RunOptions, execute
+
+pytest.importorskip("foxglove")
+pytestmark = pytest.mark.integration
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class _WebSocket:
+    """Just enough of a WebSocket client (RFC 6455) to speak foxglove.sdk.v1 in a test."""
+
+    def __init__(self, port: int, deadline: float) -> None:
+        while True:
+            try:
+                self.sock = socket.create_connection(("127.0.0.1", port), timeout=5)
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.02)
+        key = base64.b64encode(os.urandom(16)).decode()
+        self.sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+                           f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+                           "Sec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n"
+                           ).encode())
+        response = b""
+        while b"\r\n\r\n" not in response:
+            response += self.sock.recv(4096)
+        head, self.buffer = response.split(b"\r\n\r\n", 1)
+        assert b" 101 " in head.split(b"\r\n")[0], head
+
+    def _read(self, n: int) -> bytes:
+        while len(self.buffer) < n:
+            chunk = self.sock.recv(65536)
+            if not chunk:
+                raise ConnectionError("closed")
+            self.buffer += chunk
+        out, self.buffer = self.buffer[:n], self.buffer[n:]
+        return out
+
+    def frame(self) -> tuple[int, bytes]:
+        b0, b1 = self._read(2)
+        length = b1 & 0x7F
+        if length == 126:
+            length = struct.unpack(">H", self._read(2))[0]
+        elif length == 127:
+            length = struct.unpack(">Q", self._read(8))[0]
+        return b0 & 0x0F, self._read(length)
+
+    def send_text(self, text: str) -> None:
+        data, mask = text.encode(), os.urandom(4)
+        header = bytes([0x81]) + (bytes([0x80 | len(data)]) if len(data) < 126
+                                  else bytes([0x80 | 126]) + struct.pack(">H", len(data)))
+        self.sock.sendall(header + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data)))
+
+
+def test_live_run_advertises_the_recorded_topics_and_streams_them(tmp_path: Path) -> None:
+    port = _free_port()
+    out = tmp_path / "live.mcap"
+    results: list = []
+    run = threading.Thread(target=lambda: results.append(execute(RunOptions(
+        "default", ["run.communication_step_s=0.001", "run.substeps=5", "run.track_length_m=60"],
+        out=out, progress=False, transport="direct", live_port=port))))
+    run.start()
+    try:
+        ws = _WebSocket(port, time.monotonic() + 30)
+        topics: dict[str, int] = {}
+        while "/vehicle/carbody" not in topics:
+            opcode, payload = ws.frame()
+            if opcode == 1:
+                message = json.loads(payload)
+                if message.get("op") == "advertise":
+                    topics.update({c["topic"]: c["id"] for c in message["channels"]})
+        assert {"/vehicle/carbody", "/contact/wheelset1", "/tf", "/scene"} <= set(topics)
+        ws.send_text(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": 1, "channelId": topics["/vehicle/carbody"]}]}))
+        while True:  # the first binary frame is a message of the subscribed channel
+            opcode, payload = ws.frame()
+            if opcode == 2:
+                break
+        assert payload[0] == 1  # messageData
+        body = json.loads(payload[1 + 4 + 8:])
+        assert {"z", "roll", "pitch", "z_accel"} <= set(body)
+    finally:
+        run.join(120)
+    assert results and results[0].ok
+    assert out.exists()
