@@ -350,7 +350,7 @@ def _format_indices(ix: dict[str, Any]) -> list[str]:
     pr = ix["prudhomme"]
     worst = max((v for v in pr["max_abs_sum_y_N"].values() if v is not None), default=None)
     limit = min(v for v in pr["limit_N"].values() if v is not None) if worst is not None else None
-    lines.append(f"  Prud'homme ΣY max {_number(None if worst is None else worst / 1e3)} kN against "
+    lines.append(f"  Prud'homme ΣY max {_number(None if worst is None else abs(worst) / 1e3)} kN against "
                  f"{_number(None if limit is None else limit / 1e3)} kN: {_verdict(pr['passed'])}")
     return lines
 
