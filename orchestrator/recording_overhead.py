@@ -1,15 +1,17 @@
 """What recording adds to a real run: µs per step of the run loop without and with recording.
 
     .venv/bin/python -m orchestrator.recording_overhead [--rounds 8] [--modes bare,process,thread]
-        [--transport direct] [--set KEY=VALUE ...]
+        [--warm] [--transport direct] [--set KEY=VALUE ...]
 
 Modes: `bare` (no recording), `process` (the recorder process, the default of `Recorder`),
 `thread` (`Recorder(process=False)`: the engine on a worker thread of the stepping process).
-Each run is a process of its own (`--one MODE`); a round is one run of each mode, back to back.
-On a shared machine a round during which other processes used more than 5 % of a CPU is
-discarded (Linux /proc/stat) and run again, up to `--attempts` rounds. Default scenario: the
-issue's, `default` with run.track_length_m=100, communication_step_s=0.005, substeps=25.
-Not a test: timings depend on the machine.
+A round is one run of each mode, back to back. By default each run is a process of its own
+(`--one MODE`), as `railcosim run` is; `--warm` runs them all in this process after one warm-up
+run per mode (JIT and file caches warm, the order of the modes alternating), which is the
+steady state of a long run. On a shared machine a round during which other processes used more
+than 5 % of a CPU is discarded (Linux /proc/stat) and run again, up to `--attempts` rounds.
+Default scenario: the issue's, `default` with run.track_length_m=100,
+communication_step_s=0.005, substeps=25. Not a test: timings depend on the machine.
 """
 
 from __future__ import annotations
@@ -32,18 +34,17 @@ MODES = ("bare", "process", "thread")
 BUSY_LIMIT = 0.05  # CPUs other processes may use during a round that is kept
 
 
-def run_one(mode: str, transport: str, overrides: Sequence[str], out: Path) -> dict[str, Any]:
-    """One run in this process; with recording, record_step is timed and the stats kept."""
-    import orchestrator.recording as recording
-    from orchestrator.mcap_run import peak_rss_mb
-    from orchestrator.run import RunOptions, execute
+def _instrument() -> dict[str, Any]:
+    """Wrap the Recorder (once per process): its mode from `seen["mode"]`, record_step timed.
 
-    seen: dict[str, Any] = {"ns": 0, "calls": 0}
+    run.py has no option for where the recording runs, so the bench wraps the Recorder."""
+    import orchestrator.recording as recording
+
+    seen: dict[str, Any] = {"mode": "process", "ns": 0, "calls": 0}
     base_init, base_step = recording.Recorder.__init__, recording.Recorder.record_step
 
-    # run.py has no option for where the recording runs: the bench wraps the Recorder
     def init(self: Any, *args: Any, **kwargs: Any) -> None:
-        base_init(self, *args, **kwargs, process=mode != "thread")
+        base_init(self, *args, **kwargs, process=seen["mode"] != "thread")
         seen["recorder"] = self
 
     def record_step(self: Any, *args: Any, **kwargs: Any) -> None:
@@ -54,6 +55,16 @@ def run_one(mode: str, transport: str, overrides: Sequence[str], out: Path) -> d
 
     recording.Recorder.__init__ = init  # type: ignore[method-assign]
     recording.Recorder.record_step = record_step  # type: ignore[method-assign]
+    return seen
+
+
+def run_one(mode: str, transport: str, overrides: Sequence[str], out: Path,
+            seen: dict[str, Any]) -> dict[str, Any]:
+    """One run in this process (instrumented by `_instrument`)."""
+    from orchestrator.mcap_run import peak_rss_mb
+    from orchestrator.run import RunOptions, execute
+
+    seen.update(mode=mode, ns=0, calls=0)
     result = execute(RunOptions("default", list(overrides), out=out, force=True,
                                 transport=transport, progress=False, record=mode != "bare"))
     row: dict[str, Any] = {"mode": mode, "status": result.status, "steps": result.steps_done,
@@ -76,24 +87,31 @@ def _cpu_jiffies() -> tuple[int, int]:
     return sum(values), values[3] + values[4]  # all, idle + iowait
 
 
-def _round(modes: Sequence[str], transport: str, overrides: Sequence[str],
-           directory: Path) -> tuple[list[dict[str, Any]], float]:
-    """One run per mode; returns the rows and the CPUs other processes used meanwhile."""
+def _round(modes: Sequence[str], transport: str, overrides: Sequence[str], directory: Path,
+           seen: dict[str, Any] | None) -> tuple[list[dict[str, Any]], float]:
+    """One run per mode (here if `seen`, else each in a new process); returns the rows and the
+    CPUs other processes used meanwhile."""
     total0, idle0 = _cpu_jiffies()
-    children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    self0, children0 = (resource.getrusage(resource.RUSAGE_SELF),
+                        resource.getrusage(resource.RUSAGE_CHILDREN))
     wall0 = time.perf_counter()
     rows = []
     for mode in modes:
+        out = directory / f"{mode}.mcap"
+        if seen is not None:
+            rows.append(run_one(mode, transport, overrides, out, seen))
+            continue
         proc = subprocess.run([sys.executable, "-m", "orchestrator.recording_overhead", "--one",
-                               mode, "--transport", transport, "--out",
-                               str(directory / f"{mode}.mcap"),
+                               mode, "--transport", transport, "--out", str(out),
                                *(a for o in overrides for a in ("--set", o))],
                               capture_output=True, text=True, check=True)
         rows.append(json.loads(proc.stdout))
     total1, idle1 = _cpu_jiffies()
-    children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    self1, children1 = (resource.getrusage(resource.RUSAGE_SELF),
+                        resource.getrusage(resource.RUSAGE_CHILDREN))
     busy_s = ((total1 - total0) - (idle1 - idle0)) / os.sysconf("SC_CLK_TCK")
-    ours_s = (children1.ru_utime + children1.ru_stime) - (children0.ru_utime + children0.ru_stime)
+    ours_s = sum(b.ru_utime + b.ru_stime - a.ru_utime - a.ru_stime
+                 for a, b in ((self0, self1), (children0, children1)))
     return rows, (busy_s - ours_s) / (time.perf_counter() - wall0)
 
 
@@ -127,6 +145,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--rounds", type=int, default=8)
     parser.add_argument("--attempts", type=int, default=100)
     parser.add_argument("--modes", default=",".join(MODES))
+    parser.add_argument("--warm", action="store_true",
+                        help="all runs in this process after a warm-up run per mode")
     parser.add_argument("--transport", default="direct", choices=("direct", "zenoh"))
     parser.add_argument("--set", dest="overrides", action="append", default=None)
     parser.add_argument("--one", choices=MODES, help=argparse.SUPPRESS)
@@ -134,20 +154,24 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     overrides = args.overrides or list(DEFAULT_SET)
     if args.one:
-        print(json.dumps(run_one(args.one, args.transport, overrides, args.out)))
+        print(json.dumps(run_one(args.one, args.transport, overrides, args.out, _instrument())))
         return
     modes = args.modes.split(",")
     kept: list[list[dict[str, Any]]] = []
+    seen = _instrument() if args.warm else None
     with tempfile.TemporaryDirectory() as tmp:
-        for _ in range(args.attempts):
-            rows, others = _round(modes, args.transport, overrides, Path(tmp))
+        if seen is not None:
+            _round(modes, args.transport, overrides, Path(tmp), seen)  # warm-up
+        for attempt in range(args.attempts):
+            order = modes if attempt % 2 == 0 or seen is None else modes[::-1]
+            rows, others = _round(order, args.transport, overrides, Path(tmp), seen)
             print(f"round: other processes used {others:.2f} CPUs"
                   f"{'' if others <= BUSY_LIMIT else ' (discarded)'}", file=sys.stderr)
             if others <= BUSY_LIMIT:
                 kept.append(rows)
             if len(kept) >= args.rounds:
                 break
-    print(json.dumps({"transport": args.transport, "overrides": overrides,
+    print(json.dumps({"transport": args.transport, "overrides": overrides, "warm": args.warm,
                       **summarise(kept)}, indent=2))
 
 
