@@ -28,13 +28,18 @@ def generalized_contact(result: object) -> np.ndarray:
     return f
 
 
-def contact_stiffness(result: object) -> np.ndarray:
-    """d(contact force)/du as a 25x25 matrix (block diagonal on the wheelsets)."""
+def wheelset_blocks(blocks: np.ndarray) -> np.ndarray:
+    """(4, 4, 4) per-wheelset (z, y, roll, yaw) blocks as the block-diagonal 25x25 matrix."""
     J = np.zeros((25, 25))
     for w in range(4):
         i = 9 + 4 * w
-        J[i:i + 4, i:i + 4] = result.stiffness_jacobian[w]  # type: ignore[attr-defined]
+        J[i:i + 4, i:i + 4] = blocks[w]
     return J
+
+
+def contact_stiffness(result: object) -> np.ndarray:
+    """d(contact force)/du as a 25x25 matrix (block diagonal on the wheelsets)."""
+    return wheelset_blocks(result.stiffness_jacobian)  # type: ignore[attr-defined]
 
 
 def static_equilibrium(M: np.ndarray, K: np.ndarray, gravity_mps2: float, source: ContactSource,

@@ -11,20 +11,17 @@ import numpy as np
 import scipy.linalg
 
 from orchestrator.coupling import WS, StepRecord
-from orchestrator.equilibrium import contact_stiffness, generalized_contact, gravity_force
+from orchestrator.equilibrium import (
+    contact_stiffness,
+    generalized_contact,
+    gravity_force,
+    wheelset_blocks,
+)
 from orchestrator.newmark import BETA, GAMMA
 
 
 class NewtonError(RuntimeError):
     """The Newton iteration of the reference did not converge."""
-
-
-def _damping_jacobian(result: object) -> np.ndarray:
-    J = np.zeros((25, 25))
-    for w in range(4):
-        i = 9 + 4 * w
-        J[i:i + 4, i:i + 4] = result.damping_jacobian[w]  # type: ignore[attr-defined]
-    return J
 
 
 class MonolithicReference:
@@ -71,7 +68,8 @@ class MonolithicReference:
                         - generalized_contact(result))
             if at_roundoff or np.abs(residual).max() <= self.tol:
                 break
-            tangent = self.base_tangent - contact_stiffness(result) - self.a1 * _damping_jacobian(result)
+            tangent = (self.base_tangent - contact_stiffness(result)
+                       - self.a1 * wheelset_blocks(result.damping_jacobian))
             du = scipy.linalg.solve(tangent, residual)
             u = u - du
             # an update at round-off level: one more evaluation at u and done
