@@ -23,7 +23,6 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -46,18 +45,12 @@ from orchestrator.mcap_run import (
 )
 from orchestrator.recorder_client import DEFAULT_SLOTS, RecorderProcess
 from orchestrator.scene import DEFAULT_GEOMETRY, SceneGeometry
+from orchestrator.version import package_version
 from track_service.result import ContactResult
 
 __all__ = ["Recorder", "RecordingStats", "json_metadata", "read_json_metadata", "recover"]
 
 JSON_METADATA = ("scenario", "modal", "indices", "summary")
-
-
-def _package_version() -> str:
-    try:
-        return version("railcosim")
-    except PackageNotFoundError:
-        return "0+unknown"
 
 
 def read_json_metadata(path: Path) -> dict[str, dict[str, Any]]:
@@ -151,7 +144,7 @@ class Recorder:
         # the recorder process needs POSIX descriptor passing; elsewhere the thread does the work
         use_process = background and process and os.name == "posix"
         config = RunConfig(
-            library=f"railcosim/{_package_version()} {LIBRARY_IDENTIFIER}",
+            library=f"railcosim/{package_version()} {LIBRARY_IDENTIFIER}",
             metadata=(("scenario", json_metadata(scenario)), ("modal", json_metadata(modal)),
                       ("versions", {str(k): str(v) for k, v in versions.items()})),
             index_calculator=self.indices, wheelset_x_m=tuple(map(float, wheelset_x_m)),
@@ -279,7 +272,7 @@ def recover(path_part: Path, out: Path) -> int:
     recovered = 0
     with open(path_part, "rb") as src, open(out, "wb") as dst:
         writer = Writer(dst, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
-        writer.start(profile="", library=f"railcosim/{_package_version()} recover {LIBRARY_IDENTIFIER}")
+        writer.start(profile="", library=f"railcosim/{package_version()} recover {LIBRARY_IDENTIFIER}")
 
         def take(record: Any) -> None:
             nonlocal recovered

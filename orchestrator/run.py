@@ -18,6 +18,7 @@ from orchestrator.coupling import CoSimulation, DivergenceError, InProcessContac
 from orchestrator.equilibrium import EquilibriumError, static_equilibrium
 from orchestrator.errors import CommandError
 from orchestrator.scenario import Scenario, ScenarioError, load_scenario
+from orchestrator.version import package_version
 from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import VehicleFMU, VehicleFMUError
 
@@ -76,7 +77,7 @@ def versions(fmu_path: Path) -> dict[str, str]:
 
     from vehicle_fmu.build import source_hash
 
-    out = {"railcosim": _package_version(), "python": platform.python_version(),
+    out = {"railcosim": package_version(), "python": platform.python_version(),
            "platform": platform.platform(), "numpy": np.__version__, "scipy": scipy.__version__,
            "fmpy": fmpy.__version__, "mcap": getattr(mcap, "__version__", "unknown"),
            "vehicle_fmu": str(fmu_path), "vehicle_fmu_source_sha256": source_hash(3)}
@@ -85,15 +86,6 @@ def versions(fmu_path: Path) -> dict[str, str]:
 
         out["eclipse-zenoh"] = getattr(zenoh, "__version__", "unknown")
     return out
-
-
-def _package_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("railcosim")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 def resolve_output(scenario: Scenario, options: RunOptions) -> Path:
