@@ -68,30 +68,37 @@ def simulate(scenario: Scenario) -> Trace:
                  np.array(normal).reshape(-1, 4, 2), status)
 
 
-def trace_from_recording(path: Path) -> Trace:
-    """Displacements and normal forces of every step from a railcosim recording."""
-    import json
+def trace_from_recording(path: Path, normal_forces: bool = True) -> Trace:
+    """Displacements (and, unless told not to, normal forces) of every step of a recording.
 
+    The one reader of recorded trajectories (the bench, the sweep, the tests); orjson, and only
+    the topics needed, because a sweep reads every case back."""
+    import orjson
     from mcap.reader import make_reader
 
     from orchestrator.run import BODIES
 
-    topics = [f"/vehicle/{b}" for b in BODIES] + [f"/contact/wheelset{w}" for w in range(1, 5)]
-    steps: dict[int, dict[str, dict]] = {}
+    columns = {f"/vehicle/{body}": [(i, name.split(".")[1]) for i, name in enumerate(v.DOF_NAMES)
+                                    if name.startswith(body + ".")] for body in BODIES}
+    contact = {f"/contact/wheelset{w + 1}": w for w in range(4)} if normal_forces else {}
+    disp: dict[int, np.ndarray] = {}
+    normal: dict[int, np.ndarray] = {}
     with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(topics=topics):
-            steps.setdefault(message.log_time, {})[channel.topic] = json.loads(message.data)
-    times = np.array(sorted(steps), dtype=np.int64)
-    disp = np.zeros((len(times), v.N_DOF))
-    normal = np.zeros((len(times), 4, 2))
-    for k, t in enumerate(times):
-        for i, name in enumerate(v.DOF_NAMES):
-            body, dof = name.split(".")
-            disp[k, i] = steps[t][f"/vehicle/{body}"][dof]
-        for w in range(4):
-            c = steps[t][f"/contact/wheelset{w + 1}"]
-            normal[k, w] = (c["left"]["normal_force"], c["right"]["normal_force"])
-    return Trace(times - times[0], disp, normal)
+        for _, channel, message in make_reader(f).iter_messages(topics=[*columns, *contact]):
+            data = orjson.loads(message.data)
+            if channel.topic in columns:
+                row = disp.setdefault(message.log_time, np.full(v.N_DOF, np.nan))
+                for i, dof in columns[channel.topic]:
+                    row[i] = data[dof]
+            else:
+                forces = normal.setdefault(message.log_time, np.zeros((4, 2)))
+                forces[contact[channel.topic]] = (data["left"]["normal_force"],
+                                                  data["right"]["normal_force"])
+    times = np.array(sorted(disp), dtype=np.int64)
+    displacement = np.array([disp[t] for t in times]).reshape(-1, v.N_DOF)
+    forces = (np.array([normal[t] for t in times]).reshape(-1, 4, 2) if normal_forces
+              else np.zeros((len(times), 4, 2)))
+    return Trace(times - times[0], displacement, forces)
 
 
 def variant(name: str, overrides: Sequence[str] = (), **run: object) -> Scenario:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from vehicle_fmu.variables import DOF_NAMES, N_DOF
+from vehicle_fmu.variables import DOF_NAMES
 
 STEADY_FRACTION = 1.0 / 3.0  # amplitudes over the last third of the run: past the transient
 INDEX_COLUMNS = ("sperling.vertical.max", "sperling.vertical_bogie1.max",
@@ -29,30 +29,6 @@ class CaseTask:
     overrides: tuple[str, ...]
     recording: str  # absolute path of the case's .mcap
     transport: str  # "direct" | "zenoh"
-
-
-def displacements_from_recording(path: Path) -> np.ndarray:
-    """(n, 25) displacements in DOF order from a recording's /vehicle/<body> messages.
-
-    Like orchestrator.compare.trace_from_recording, but reads the vehicle topics only and with
-    orjson: about 2.5x faster, which matters when every case of a sweep is read back."""
-    import orjson
-    from mcap.reader import make_reader
-
-    bodies = list(dict.fromkeys(name.split(".")[0] for name in DOF_NAMES))
-    columns = {body: [(i, name.split(".")[1]) for i, name in enumerate(DOF_NAMES)
-                      if name.startswith(body + ".")] for body in bodies}
-    rows: dict[int, np.ndarray] = {}
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _, channel, message in reader.iter_messages(topics=[f"/vehicle/{b}" for b in bodies]):
-            body = channel.topic.rsplit("/", 1)[1]
-            data = orjson.loads(message.data)
-            row = rows.setdefault(message.log_time, np.full(N_DOF, np.nan))
-            for i, dof in columns[body]:
-                row[i] = data[dof]
-    times = sorted(rows)
-    return np.array([rows[t] for t in times]).reshape(-1, N_DOF)
 
 
 def steady_amplitudes(displacement: np.ndarray, fraction: float = STEADY_FRACTION) -> np.ndarray:
@@ -102,6 +78,7 @@ def run_case(task: CaseTask) -> dict[str, Any]:
 
 
 def _run(task: CaseTask) -> dict[str, Any]:
+    from orchestrator.compare import trace_from_recording
     from orchestrator.run import RunOptions, execute
 
     result = execute(RunOptions(scenario=task.scenario, overrides=task.overrides,
@@ -114,7 +91,8 @@ def _run(task: CaseTask) -> dict[str, Any]:
         for dof, value in dofs.items():
             row[f"{body}.{dof}.peak"] = value
     if result.ok and result.recording is not None:
-        amplitude = steady_amplitudes(displacements_from_recording(result.recording))
+        amplitude = steady_amplitudes(
+            trace_from_recording(Path(result.recording), normal_forces=False).displacement)
         row.update({f"{name}.amplitude": float(a) for name, a in zip(DOF_NAMES, amplitude, strict=True)})
     row.update(flat_indices(result.indices))
     return row
