@@ -289,3 +289,83 @@ def test_docs_list_every_error_code_and_kind() -> None:
         assert f"| {int(code)} | `{code.name}` |" in text, code.name
     for kind in p.Kind:
         assert f"| {int(kind)} | `{kind.name}` |" in text, kind.name
+
+
+# ---------------------------------------------------------------- the per-step readers
+
+
+def _mutations(data: bytes, rng: np.random.Generator) -> list[bytes]:
+    """The message itself and many broken or foreign variants of it: every header field changed,
+    truncation and extension, non-finite and overflowing values, flags other than 0/1."""
+    out = [data, data[:-8], data + b"\0" * 8, data[: p.HEADER_SIZE], b""]
+    for name, value in (("magic", b"XXXX"), ("version", 2), ("kind", 1), ("kind", 3), ("kind", 4),
+                        ("kind", 5), ("digest", 1), ("step", 4), ("time", 3_500_000), ("end", 2_000_000),
+                        ("end", 9_000_000), ("seq", 12), ("size", 255), ("size", 2239)):
+        out.append(patch_header(data, **{name: value}))
+    n_values = (len(data) - p.HEADER_SIZE) // 8
+    for bad in (np.nan, np.inf, -np.inf, 1e308, 0.5, -0.0, 2.0):
+        for index in rng.choice(n_values, size=6, replace=False):
+            out.append(patch_f64(data, p.HEADER_SIZE + 8 * int(index), bad))
+    return out
+
+
+def test_request_reader_accepts_exactly_what_the_decoder_accepts_and_reads_the_same() -> None:
+    rng = np.random.default_rng(20)
+    reader = p.ContactRequestReader(RUN)
+    messages = [m for _ in range(5) for m in _mutations(contact_request(rng), rng)]
+    accepted = 0
+    for data in messages:
+        fast = reader.read(data)
+        try:
+            full = p.decode_contact_request(data, RUN)
+        except p.ProtocolError:
+            assert fast is None
+            continue
+        assert fast is not None
+        accepted += 1
+        h = full.header
+        assert fast[:4] == (h.step, h.time_ns, h.end_time_ns, h.seq)
+        assert fast[4].tobytes() == full.displacement.tobytes()
+        assert fast[5].tobytes() == full.velocity.tobytes()
+    assert accepted >= 5 + 5 * 6 * 4  # the originals and the (1e308, 0.5, -0.0, 2.0)-patched ones
+
+
+def test_reply_reader_accepts_only_the_awaited_reply_and_reads_it_bitwise() -> None:
+    rng = np.random.default_rng(21)
+    reader = p.ContactReplyReader(RUN)
+    accepted = 0
+    for _ in range(5):
+        result = random_result(rng)
+        data = bytes(p.ContactReplyEncoder(RUN).encode(result, 7_000_000, 8_000_000, 42))
+        for message in _mutations(data, rng):
+            fast = reader.read(message, 7, 7_000_000, 8_000_000, 42)
+            try:
+                header, full = p.decode_contact_reply(message, RUN)
+            except p.ProtocolError:
+                assert fast is None
+                continue
+            awaited = (header.step, header.time_ns, header.end_time_ns, header.seq) == (7, 7_000_000,
+                                                                                       8_000_000, 42)
+            if not awaited:
+                assert fast is None  # a reply, but not to this request
+                continue
+            assert fast is not None
+            accepted += 1
+            assert (fast.step, fast.time_s, fast.end_time_s) == (full.step, full.time_s, full.end_time_s)
+            for name in ARRAY_FIELDS:
+                got, want = getattr(fast, name), getattr(full, name)
+                assert got.dtype == want.dtype and got.tobytes() == want.tobytes(), name
+            assert fast.normal_force_N.flags.writeable and fast.packed() is not None
+    assert accepted >= 5
+
+
+def test_sealed_reply_equals_the_encoded_one() -> None:
+    result = random_result(np.random.default_rng(22))
+    encoder = p.ContactReplyEncoder(RUN)
+    want = bytes(encoder.encode(result, 7_000_000, 8_000_000, 42))
+    other = p.ContactReplyEncoder(RUN)
+    other.body[...] = np.frombuffer(want, p.F64, offset=p.HEADER_SIZE)
+    assert bytes(other.seal(7, 7_000_000, 8_000_000, 42)) == want
+    other.body[3] = np.nan
+    with pytest.raises(p.NonFiniteError, match="normal_force_N"):
+        other.seal(7, 7_000_000, 8_000_000, 42)

@@ -186,7 +186,7 @@ class ContactModel:
     def penetration_m(self, relative_displacement: np.ndarray) -> np.ndarray:
         """δ (4, 2) along the contact normal for wheelset displacements relative to the rail."""
         out = np.empty((4, 2))
-        _penetrations(self._constants, _state(relative_displacement, "relative_displacement"), out)
+        _penetrations(self._constants, as_state(relative_displacement, "relative_displacement"), out)
         return out
 
     def approach_for_normal_force(self, normal_force_N: float) -> float:
@@ -211,31 +211,26 @@ class ContactModel:
         out = np.empty(BUFFER_SIZE)
         penetration = np.empty((4, 2))
         in_contact = np.empty((4, 2), dtype=np.bool_)
-        _contact(self._constants, _state(relative_displacement, "relative_displacement"),
-                 _state(relative_velocity, "relative_velocity"), yaw, float(speed_mps), out, penetration,
+        _contact(self._constants, as_state(relative_displacement, "relative_displacement"),
+                 as_state(relative_velocity, "relative_velocity"), yaw, float(speed_mps), out, penetration,
                  in_contact)
         wheel = out[:_GF].reshape(11, 4, 2)
         return WheelsetContact(*wheel[:_IN], in_contact, penetration,  # type: ignore[misc]
                                out[_GF:_SJ].reshape(4, 4), out[_SJ:_DJ].reshape(4, 4, 4),
                                out[_DJ:_IRR].reshape(4, 4, 4))
 
-    def evaluate_on_track(self, geometry: np.ndarray, speed_mps: float, displacement: np.ndarray,
-                          velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def evaluate_on_track_into(self, geometry: np.ndarray, speed_mps: float, displacement: np.ndarray,
+                               velocity: np.ndarray, out: np.ndarray, in_contact: np.ndarray) -> None:
         """One track-service step: from `geometry` (3, 2, 2, 8), the RailGeometry data under the 4
-        wheelsets at the contact time and then at the end time (C-contiguous float64), the rail
-        offsets and rates, the contact for the absolute wheelset state (4, 4) `displacement`,
-        `velocity`, and the irregularity, rail offsets and rates at the end time. Returns the
-        buffer (BUFFER_SIZE,) of ContactResult.from_buffer and in_contact (4, 2) bool."""
-        if geometry.shape != (3, 2, 2, 8) or geometry.dtype != np.float64 or not geometry.flags.c_contiguous:
-            raise ValueError("geometry must be a C-contiguous float64 array (3, 2, 2, 8)")
-        out = np.empty(BUFFER_SIZE)
-        in_contact = np.empty((4, 2), dtype=np.bool_)
-        _on_track(self._constants, geometry, float(speed_mps), _state(displacement, "displacement"),
-                  _state(velocity, "velocity"), out, in_contact)
-        return out, in_contact
+        wheelsets at the contact time and then at the end time, the rail offsets and rates, the
+        contact for the absolute wheelset state (4, 4) `displacement`, `velocity`, and the
+        irregularity, rail offsets and rates at the end time, written into `out` (BUFFER_SIZE,), the
+        buffer of ContactResult.from_buffer, and `in_contact` (4, 2) bool. Unchecked: every array
+        must be C-contiguous float64 (bool) of exactly its shape — the kernel indexes blindly."""
+        _on_track(self._constants, geometry, float(speed_mps), displacement, velocity, out, in_contact)
 
 
-def _state(value: np.ndarray, name: str) -> np.ndarray:
+def as_state(value: np.ndarray, name: str) -> np.ndarray:
     """A (4, 4) float64 C array for the kernels (which do not check shapes)."""
     a = np.ascontiguousarray(value, dtype=np.float64)
     if a.shape != (4, 4):

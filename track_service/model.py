@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 
 from track_service import validation as v
-from track_service.contact import ContactModel, WheelsetContact, rail_motion
+from track_service.contact import ContactModel, WheelsetContact, as_state, rail_motion
 from track_service.irregularities import Irregularity, LeadIn, from_config
 from track_service.parameters import ContactParameters
-from track_service.result import ContactResult
+from track_service.result import BUFFER_SIZE, ContactResult
 
 DEFAULT_WHEELSET_X_M = (8.8, 6.2, -6.2, -8.8)  # DESIGN.md: bogie centres ±7.5 m, axles ±1.3 m
 GRAVITY_MPS2 = 9.81
@@ -114,6 +114,18 @@ class TrackModel:
     ) -> ContactResult:
         """Contact at `time_s` for wheelset displacements/velocities (4, 4) in DOF order
         (z, y, roll, yaw); rail offsets and rates at `end_time_s`."""
+        buffer, in_contact = np.empty(BUFFER_SIZE), np.empty((4, 2), dtype=np.bool_)
+        self.evaluate_into(time_s, end_time_s, as_state(displacement, "displacement"),
+                           as_state(velocity, "velocity"), buffer, in_contact)
+        return ContactResult.from_buffer(int(step), float(time_s), float(end_time_s), buffer, in_contact)
+
+    def evaluate_into(self, time_s: float, end_time_s: float, displacement: np.ndarray,
+                      velocity: np.ndarray, out: np.ndarray, in_contact: np.ndarray) -> None:
+        """`evaluate` without the checks and allocations, for the service's per-step path: writes
+        every array of the result into `out` (BUFFER_SIZE,), the layout of ContactResult.from_buffer
+        and of the contact reply's body (so `out` may be a view of the reply message), and
+        `in_contact` (4, 2) bool. The arrays must be C-contiguous float64 of exactly those shapes
+        (the compiled kernel does not check): the caller's construction guarantees it."""
         # One irregularity call for both times: positions at time_s, then at end_time_s.
         vt, vt_end = self.speed_mps * time_s, self.speed_mps * end_time_s
         x = np.array((vt, vt, vt, vt, vt_end, vt_end, vt_end, vt_end))
@@ -121,9 +133,8 @@ class TrackModel:
         geometry = np.zeros((3, 2, 2, 8))
         self._geometry.accumulate(x, geometry)
         # One compiled call writes every array of the result into one buffer (the wire body).
-        buffer, in_contact = self.contact_model.evaluate_on_track(geometry, self.speed_mps, displacement,
-                                                                  velocity)
-        return ContactResult.from_buffer(int(step), float(time_s), float(end_time_s), buffer, in_contact)
+        self.contact_model.evaluate_on_track_into(geometry, self.speed_mps, displacement, velocity, out,
+                                                  in_contact)
 
     def evaluate_relative(self, relative_displacement: np.ndarray, relative_velocity: np.ndarray,
                           yaw_rate_radps: np.ndarray | None = None) -> WheelsetContact:

@@ -397,6 +397,34 @@ def decode_contact_request(data: bytes, run_id: str) -> ContactRequest:
     return ContactRequest(header, values[:16].reshape(4, 4), values[16:].reshape(4, 4))
 
 
+_PREFIX = struct.Struct("<4sHHQ")  # the header's magic, version, kind and run digest (16 B)
+_REST = struct.Struct("<QqqII")  # then step, time_ns, end_time_ns, seq, body size
+_REQUEST_BODY = FIXED_BODY_SIZE[Kind.CONTACT_REQUEST]
+_REPLY_BODY = FIXED_BODY_SIZE[Kind.CONTACT_REPLY]
+
+
+class ContactRequestReader:
+    """`decode_contact_request`'s common case in a handful of operations: the service's per-step path.
+
+    `read(data)` returns (step, time_ns, end_time_ns, seq, displacement, velocity), the arrays
+    read-only (4, 4) views of `data`, for a well-formed request of this run with finite values, and
+    None for anything else; decode_contact_request, which checks everything and says what is wrong,
+    then decides. It accepts nothing that decode_contact_request refuses (tests/test_protocol.py).
+    """
+
+    def __init__(self, run_id: str) -> None:
+        self._prefix = _PREFIX.pack(MAGIC, VERSION, Kind.CONTACT_REQUEST, run_digest(run_id))
+
+    def read(self, data: bytes) -> tuple[int, int, int, int, np.ndarray, np.ndarray] | None:
+        if len(data) != HEADER_SIZE + _REQUEST_BODY or not data.startswith(self._prefix):
+            return None
+        step, time_ns, end_ns, seq, body_size = _REST.unpack_from(data, _PREFIX.size)
+        values = np.frombuffer(data, F64, offset=HEADER_SIZE)
+        if body_size != _REQUEST_BODY or end_ns < time_ns or not np.isfinite(values).all():
+            return None
+        return step, time_ns, end_ns, seq, values[:16].reshape(4, 4), values[16:].reshape(4, 4)
+
+
 # ---------------------------------------------------------------- contact reply
 
 
@@ -408,6 +436,19 @@ class ContactReplyEncoder:
         self._buf = bytearray(HEADER_SIZE + FIXED_BODY_SIZE[Kind.CONTACT_REPLY])
         self._values = np.frombuffer(self._buf, dtype=F64, offset=HEADER_SIZE)
         self._views = {name: self._values[sl].reshape(shape) for name, sl, shape in _REPLY_SLICES}
+
+    @property
+    def body(self) -> np.ndarray:
+        """The message body (BUFFER_SIZE float64, ContactResult's buffer layout) to write into
+        before `seal`: e.g. by the contact kernel, which then produces the reply without a copy."""
+        return self._values
+
+    def seal(self, step: int, time_ns: int, end_time_ns: int, seq: int) -> bytearray:
+        """The reply whose body the caller wrote into `body` (0/1 contact flags): checked, headed."""
+        _check_finite(self._values, _REPLY_SLICES, "contact reply")
+        _pack_header(self._buf, Kind.CONTACT_REPLY, self.run_id, step, time_ns, end_time_ns, seq,
+                     FIXED_BODY_SIZE[Kind.CONTACT_REPLY])
+        return self._buf
 
     def encode(self, result: ContactResult, time_ns: int, end_time_ns: int, seq: int) -> bytearray:
         packed = result.packed()
@@ -447,6 +488,38 @@ def decode_contact_reply(data: bytes, run_id: str) -> tuple[Header, ContactResul
         header.step, ns_to_s(header.time_ns), ns_to_s(header.end_time_ns), values, flags != 0.0
     )
     return header, result
+
+
+class ContactReplyReader:
+    """`decode_contact_reply`'s common case for the reply awaited: the orchestrator's per-step path.
+
+    `read(data, step, time_ns, end_time_ns, seq)` returns the ContactResult when `data` is exactly
+    the contact reply of this run to that request (the whole header is known in advance, so one
+    comparison checks it) with finite values and 0/1 contact flags, and None for anything else;
+    decode_contact_reply (or decode_error), which says what is wrong, then decides. It accepts
+    nothing that decode_contact_reply refuses (tests/test_protocol.py).
+    """
+
+    def __init__(self, run_id: str) -> None:
+        self._digest = run_digest(run_id)
+
+    def read(self, data: bytes, step: int, time_ns: int, end_time_ns: int, seq: int) -> ContactResult | None:
+        if len(data) != HEADER_SIZE + _REPLY_BODY:
+            return None
+        try:
+            header = HEADER.pack(MAGIC, VERSION, Kind.CONTACT_REPLY, self._digest, step, time_ns,
+                                 end_time_ns, seq, _REPLY_BODY)
+        except struct.error:
+            return None
+        if not data.startswith(header):
+            return None
+        values = np.frombuffer(data, F64, offset=HEADER_SIZE).copy()  # writable and native
+        flags = values[_IN_CONTACT]
+        in_contact = flags == 1.0
+        if not np.isfinite(values).all() or not (flags == in_contact).all():
+            return None
+        return ContactResult.from_buffer(step, ns_to_s(time_ns), ns_to_s(end_time_ns), values,
+                                         in_contact.reshape(ARRAY_FIELDS["in_contact"]))
 
 
 # ---------------------------------------------------------------- irregularity (published)

@@ -25,13 +25,14 @@ import zenoh
 
 from track_service import keys
 from track_service import protocol as p
-from track_service.result import ContactResult
+from track_service.result import ARRAY_FIELDS, FIELD_SLICES, ContactResult
 from track_service.zenoh_config import has_matching
 
 log = logging.getLogger(__name__)
 
 # Reliable and never dropped: a lost request or reply would stall the lock-step until timeout.
 CONGESTION = zenoh.CongestionControl.BLOCK
+_IRREGULARITY, _IRREGULARITY_SHAPE = FIELD_SLICES["irregularity_m"], ARRAY_FIELDS["irregularity_m"]
 
 
 class ContactModel(Protocol):
@@ -64,33 +65,75 @@ class _Run:
     irregularity_pub: zenoh.Publisher
     reply_encoder: p.ContactReplyEncoder
     irregularity_encoder: p.IrregularityEncoder
+    request_reader: p.ContactRequestReader
     last_step: int | None = None  # last step answered since configure
     last_time_ns: int = 0
     last_end_time_ns: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
+    # Whether anyone subscribes to the irregularity, kept by a matching listener: asking the
+    # publisher every step cost ~13 µs.
+    irregularity_watched: bool = False
+    irregularity_listener: Any = None
+    in_contact: np.ndarray = field(default_factory=lambda: np.empty((4, 2), dtype=np.bool_))
 
-    def order_error(self, h: p.Header) -> str | None:
+    def order_error(self, step: int, time_ns: int) -> str | None:
         """Why a request may not be answered now, or None. See docs/protocol.md, "Step order"."""
         if self.last_step is None:
-            return None if h.step == 0 else f"first step after configure must be 0, got {h.step}"
-        if h.step == self.last_step:  # iterative coupling re-asks step n with a new state
-            if h.time_ns != self.last_time_ns:
+            return None if step == 0 else f"first step after configure must be 0, got {step}"
+        if step == self.last_step:  # iterative coupling re-asks step n with a new state
+            if time_ns != self.last_time_ns:
                 return (
-                    f"repeat of step {h.step} at time {h.time_ns} ns, "
-                    f"but step {h.step} was answered at {self.last_time_ns} ns"
+                    f"repeat of step {step} at time {time_ns} ns, "
+                    f"but step {step} was answered at {self.last_time_ns} ns"
                 )
             return None
-        if h.step == self.last_step + 1:
-            if h.time_ns != self.last_end_time_ns:
+        if step == self.last_step + 1:
+            if time_ns != self.last_end_time_ns:
                 return (
-                    f"step {h.step} starts at {h.time_ns} ns, but step {self.last_step} "
+                    f"step {step} starts at {time_ns} ns, but step {self.last_step} "
                     f"ended at {self.last_end_time_ns} ns"
                 )
             return None
         return (
-            f"step {h.step} out of order: last answered step is {self.last_step}, "
+            f"step {step} out of order: last answered step is {self.last_step}, "
             f"expected {self.last_step + 1} (or {self.last_step} again)"
         )
+
+    def serve_fast(self, data: bytes) -> bool:
+        """Answer the common request — well formed, in order, for a model that evaluates into a
+        buffer — with the contact kernel writing straight into the reply (~40 Python operations
+        fewer per step than `TrackService._serve`). False: nothing was sent, and `_serve`, which
+        checks everything and explains any refusal, must answer instead."""
+        evaluate_into = getattr(self.model, "evaluate_into", None)
+        if evaluate_into is None:
+            return False
+        with self.lock:
+            request = self.request_reader.read(data)
+            if request is None:
+                return False
+            step, time_ns, end_ns, seq, displacement, velocity = request
+            if self.order_error(step, time_ns) is not None:
+                return False
+            try:
+                evaluate_into(p.ns_to_s(time_ns), p.ns_to_s(end_ns), displacement, velocity,
+                              self.reply_encoder.body, self.in_contact)
+                payload = self.reply_encoder.seal(step, time_ns, end_ns, seq)
+            except Exception:  # _serve evaluates again and reports the failure
+                return False
+            self.reply_pub.put(payload)
+            self.last_step, self.last_time_ns, self.last_end_time_ns = step, time_ns, end_ns
+            if self.irregularity_watched:
+                irregularity = self.reply_encoder.body[_IRREGULARITY].reshape(_IRREGULARITY_SHAPE)
+                message = self.irregularity_encoder.encode(step, time_ns, end_ns, irregularity)
+                self.irregularity_pub.put(message)
+            return True
+
+    def watch_irregularity_subscribers(self) -> None:
+        def on_status(status: zenoh.MatchingStatus) -> None:
+            self.irregularity_watched = bool(status.matching)
+
+        self.irregularity_listener = self.irregularity_pub.declare_matching_listener(on_status)
+        self.irregularity_watched = has_matching(self.irregularity_pub)
 
 
 def _echo(data: bytes) -> tuple[int, int, int, int]:
@@ -123,6 +166,7 @@ class TrackService:
         self._model_factory = model_factory
         self._match_timeout_s = match_timeout_s
         self._runs: dict[str, _Run] = {}
+        self._by_request_key: dict[str, _Run] = {}  # a run's request key -> the run (per-step lookup)
         self._lock = threading.Lock()
         self._closed = False
         self.patterns = (
@@ -168,9 +212,12 @@ class TrackService:
         for run in runs:
             self._forget(run)
 
-    @staticmethod
-    def _forget(run: _Run) -> None:
+    def _forget(self, run: _Run) -> None:
+        with self._lock:
+            self._by_request_key = {k: r for k, r in self._by_request_key.items() if r is not run}
         with run.lock:  # let a request being answered finish first
+            if run.irregularity_listener is not None:
+                run.irregularity_listener.undeclare()
             run.reply_pub.undeclare()
             run.irregularity_pub.undeclare()
 
@@ -251,8 +298,11 @@ class TrackService:
                     ),
                     reply_encoder=p.ContactReplyEncoder(run_id),
                     irregularity_encoder=p.IrregularityEncoder(run_id),
+                    request_reader=p.ContactRequestReader(run_id),
                 )
+                run.watch_irregularity_subscribers()
                 self._runs[run_id] = run
+                self._by_request_key = {**self._by_request_key, keys.contact_request_key(run_id): run}
                 return run
         with run.lock:
             run.model, run.last_step = model, None
@@ -271,11 +321,15 @@ class TrackService:
     # ------------------------------------------------------------ contact (pub/sub)
 
     def _on_contact_request(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        run = self._by_request_key.get(key)  # a copy-on-write dict: read without the lock
+        if run is not None and run.serve_fast(data):
+            return
         try:
-            run_id = keys.run_id_from_key(str(sample.key_expr))
+            run_id = keys.run_id_from_key(key)
         except ValueError:
             return  # not a concrete run key: there is nowhere to reply
-        data = sample.payload.to_bytes()
         try:
             self._serve(run_id, data)
         except Exception as exc:  # never let a request go unanswered
@@ -299,7 +353,7 @@ class TrackService:
             return
         h = req.header
         with run.lock:  # one request of a run at a time, in order
-            reason = run.order_error(h)
+            reason = run.order_error(h.step, h.time_ns)
             if reason is not None:
                 self._send_error(run_id, p.ErrorCode.OUT_OF_ORDER, reason, data, run)
                 return
@@ -319,7 +373,7 @@ class TrackService:
             run.last_step, run.last_time_ns, run.last_end_time_ns = (
                 h.step, h.time_ns, h.end_time_ns,
             )  # fmt: skip
-            if has_matching(run.irregularity_pub):  # spare the encoding when nobody listens
+            if run.irregularity_watched:  # spare the encoding when nobody listens
                 run.irregularity_pub.put(
                     run.irregularity_encoder.encode(h.step, h.time_ns, h.end_time_ns, result.irregularity_m)
                 )
