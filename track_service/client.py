@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 from collections.abc import Mapping
@@ -47,14 +48,15 @@ class TrackClient:
         self.last_round_trip_s = float("nan")  # of the last contact() exchange, for recording
         self._session = session
         self._encoder = p.ContactRequestEncoder(run_id)
+        self._reader = p.ContactReplyReader(run_id)
         self._call_lock = threading.Lock()
-        self._reply_lock = threading.Lock()
-        self._replied = threading.Event()
-        self._expected_seq = 0  # 0: nothing outstanding (seq 0 is never sent)
-        self._reply: bytes = b""
         self._seq = 0
+        # Replies are queued by Zenoh's thread with no Python code of ours (the C queue's put is the
+        # callback) and read on the caller's thread: measured ~20 µs per step less than a Python
+        # callback that matched the reply and set an Event.
+        self._replies: queue.SimpleQueue[zenoh.Sample] = queue.SimpleQueue()
         # Subscribe to replies before anything is sent, so no reply can be missed.
-        self._sub = session.declare_subscriber(keys.contact_reply_key(run_id), self._on_reply)
+        self._sub = session.declare_subscriber(keys.contact_reply_key(run_id), self._replies.put)
         self._pub = session.declare_publisher(
             keys.contact_request_key(run_id), congestion_control=CONGESTION, express=True
         )
@@ -166,32 +168,29 @@ class TrackClient:
             payload = self._encoder.encode(
                 step, time_ns, end_time_ns, seq, displacement, velocity
             )  # raises on non-finite or mis-shaped input, before anything is sent
-            with self._reply_lock:
-                self._expected_seq, self._reply = seq, b""
-                self._replied.clear()
             t0 = time.perf_counter()
+            deadline = t0 + self.timeout_s
             self._pub.put(payload)
-            got = self._replied.wait(self.timeout_s)
+            while True:
+                try:
+                    data = self._replies.get(timeout=max(deadline - time.perf_counter(), 0.0))
+                except queue.Empty:
+                    raise TrackServiceTimeout(
+                        f"track service for run {self.run_id!r} stopped answering: no reply to "
+                        f"step {step} after {self.timeout_s:g} s",
+                        step=step,
+                    ) from None
+                reply = data.payload.to_bytes()
+                result = self._reader.read(reply, step, time_ns, end_time_ns, seq)
+                if result is not None:  # the reply awaited, well formed: the per-step case
+                    break
+                # seq sits at header offset 40; a message too short to carry one matches nothing
+                if len(reply) >= p.HEADER_SIZE and int.from_bytes(reply[40:44], "little") == seq:
+                    result = self._decode_contact_reply(reply, step, time_ns, end_time_ns)  # or raises
+                    break
+                # else a late reply to an earlier request (one that timed out): dropped
             self.last_round_trip_s = time.perf_counter() - t0
-            with self._reply_lock:
-                self._expected_seq = 0  # a late reply to this request is dropped
-                data = self._reply
-            if not got:
-                raise TrackServiceTimeout(
-                    f"track service for run {self.run_id!r} stopped answering: no reply to "
-                    f"step {step} after {self.timeout_s:g} s",
-                    step=step,
-                )
-            return self._decode_contact_reply(data, step, time_ns, end_time_ns)
-
-    def _on_reply(self, sample: zenoh.Sample) -> None:
-        data = sample.payload.to_bytes()
-        # seq sits at header offset 40; a message too short to carry one matches nothing
-        seq = int.from_bytes(data[40:44], "little") if len(data) >= p.HEADER_SIZE else 0
-        with self._reply_lock:
-            if seq != 0 and seq == self._expected_seq:
-                self._reply = data
-                self._replied.set()
+            return result
 
     def _decode_contact_reply(self, data: bytes, step: int, time_ns: int, end_time_ns: int) -> ContactResult:
         try:
