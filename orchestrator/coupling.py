@@ -24,13 +24,13 @@ from typing import Protocol
 
 import numpy as np
 
+from orchestrator import coupling_kernels as kernels
 from track_service.protocol import ns_to_s
 from track_service.result import ContactResult
 from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import VehicleFMU
 
 WS = slice(9, 25)  # wheelset DOFs in the 25-DOF order
-N_IN = v.INPUTS_PER_WHEELSET
 
 
 # A displacement beyond 1 m or 1 rad is far outside this small-rotation vehicle model: the run
@@ -43,13 +43,15 @@ class DivergenceError(RuntimeError):
 
 
 def check_state(outputs: np.ndarray, step: int, time_ns: int) -> None:
-    displacement = outputs[: v.N_DOF]
-    if np.isfinite(outputs).all() and np.abs(displacement).max() <= DIVERGENCE_LIMIT:
+    _raise_if_fault(kernels.state_fault(outputs, DIVERGENCE_LIMIT), outputs, step, time_ns)
+
+
+def _raise_if_fault(worst: int, outputs: np.ndarray, step: int, time_ns: int) -> None:
+    if worst < 0:
         return
-    worst = int(np.argmax(np.where(np.isfinite(displacement), np.abs(displacement), np.inf)))
     raise DivergenceError(
         f"the coupled state diverged at step {step} (t = {time_ns * 1e-9:.6f} s): "
-        f"{v.DOF_NAMES[worst]} = {displacement[worst]:.3g}; shorten run.communication_step_s or "
+        f"{v.DOF_NAMES[worst]} = {outputs[worst]:.3g}; shorten run.communication_step_s or "
         "use the newmark coupling")
 
 
@@ -78,24 +80,19 @@ class InProcessContact:
 
 def wheelset_kinematics(outputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(4, 4) displacements and velocities of the wheelsets' (z, y, roll, yaw) from FMU outputs."""
-    return (outputs[WS].reshape(4, 4).copy(),
-            outputs[v.N_DOF + 9: v.N_DOF + 25].reshape(4, 4).copy())
+    displacement, velocity = np.empty((4, 4)), np.empty((4, 4))
+    kernels.begin_step(outputs, np.inf, displacement, velocity)
+    return displacement, velocity
 
 
 def pack_inputs(inputs: np.ndarray, contact: ContactResult, jacobians: bool,
                 stiffness: np.ndarray | None = None, damping: np.ndarray | None = None) -> None:
-    """Write the contact into the FMU input vector (layout: vehicle_fmu/variables.py)."""
-    block = inputs.reshape(v.N_WHEELSETS, N_IN)
-    block[:, v.IN_FORCE:v.IN_FORCE + 4] = contact.generalized_force
-    if jacobians:
-        ku = contact.stiffness_jacobian if stiffness is None else stiffness
-        cv = contact.damping_jacobian if damping is None else damping
-        block[:, v.IN_DFDU:v.IN_DFDU + 16] = ku.reshape(4, 16)
-        block[:, v.IN_DFDV:v.IN_DFDV + 16] = cv.reshape(4, 16)
-    else:
-        block[:, v.IN_DFDU:v.IN_DFDV + 16] = 0.0
-    block[:, v.IN_RAIL:v.IN_RAIL + 4] = contact.rail_offset
-    block[:, v.IN_RAIL_RATE:v.IN_RAIL_RATE + 4] = contact.rail_rate
+    """Write the contact into the FMU input vector (layout: vehicle_fmu/variables.py); the
+    Jacobians `stiffness`, `damping` (4, 4, 4) instead of the contact's when given."""
+    kernels.pack_inputs(inputs, contact.generalized_force,
+                        contact.stiffness_jacobian if stiffness is None else stiffness,
+                        contact.damping_jacobian if damping is None else damping,
+                        contact.rail_offset, contact.rail_rate, jacobians)
 
 
 @dataclass
@@ -121,6 +118,7 @@ class CoSimulation:
         self.iterations_max, self.tolerance_N = iterations_max, tolerance_N
         self._next: ContactResult | None = None  # contact at t_n already known (iterative)
         self._predicted_end: np.ndarray | None = None  # force the FMU assumed for t_n
+        self._rail_start: tuple[np.ndarray, np.ndarray] | None = None  # rail (offset, rate) at t_n
         self._state: object | None = None
 
     def initialize(self, initial_displacement: np.ndarray, start_ns: int = 0) -> None:
@@ -132,38 +130,33 @@ class CoSimulation:
         first = self.source.contact(0, start_ns, start_ns, disp, np.zeros((4, 4)))
         # the rail at t_0 is the step start of the first doStep
         pack_inputs(self.fmu.inputs, first, jacobians=self.scheme != "explicit")
+        self._rail_start = (first.rail_offset, first.rail_rate)
         self.fmu.initialize(start_ns * 1e-9)
 
     def _predicted(self, contact: ContactResult, ku: np.ndarray, cv: np.ndarray,
-                   start: np.ndarray, end: np.ndarray, rail_start: tuple[np.ndarray, np.ndarray],
-                   ) -> np.ndarray:
+                   start: np.ndarray, end: np.ndarray) -> np.ndarray:
         """The force the FMU's linearisation gives at the step end (4, 4)."""
-        du = (end[WS] - start[WS]).reshape(4, 4) - (contact.rail_offset - rail_start[0])
-        dv = ((end[v.N_DOF + 9: v.N_DOF + 25] - start[v.N_DOF + 9: v.N_DOF + 25]).reshape(4, 4)
-              - (contact.rail_rate - rail_start[1]))
-        if self.scheme == "explicit":
-            return contact.generalized_force.copy()
-        return contact.generalized_force + np.einsum("wij,wj->wi", ku, du) + np.einsum(
-            "wij,wj->wi", cv, dv)
+        out = np.empty((4, 4))
+        kernels.predicted_force(out, contact.generalized_force, ku, cv, start, end, self._rail_start[0],
+                                self._rail_start[1], contact.rail_offset, contact.rail_rate,
+                                self.scheme != "explicit")
+        return out
 
     def step(self, n: int) -> StepRecord:
         t_ns = n * self.step_ns
         end_ns = t_ns + self.step_ns
         start = self.fmu.outputs().copy()
-        check_state(start, n, t_ns)
-        disp, vel = wheelset_kinematics(start)
+        disp, vel = np.empty((4, 4)), np.empty((4, 4))
+        _raise_if_fault(kernels.begin_step(start, DIVERGENCE_LIMIT, disp, vel), start, n, t_ns)
         t0 = time.perf_counter()
         contact = self._next or self.source.contact(n, t_ns, end_ns, disp, vel)
         rtt_s = time.perf_counter() - t0 if self._next is None else 0.0
         self._next = None
         # interface residual of the previous step: its contact at t_n against what the FMU assumed
-        residual = (float(np.abs(contact.generalized_force - self._predicted_end).max())
+        residual = (kernels.max_abs_difference(contact.generalized_force, self._predicted_end)
                     if self._predicted_end is not None else 0.0)
-        # rail at the step start = what the previous exchange gave as its end
-        block = self.fmu.inputs.reshape(v.N_WHEELSETS, N_IN)
-        rail_start = (block[:, v.IN_RAIL:v.IN_RAIL + 4].copy(),
-                      block[:, v.IN_RAIL_RATE:v.IN_RAIL_RATE + 4].copy())
-        ku, cv = contact.stiffness_jacobian.copy(), contact.damping_jacobian.copy()
+        # the contact's arrays are never written to: the Jacobians are used without copies
+        ku, cv = contact.stiffness_jacobian, contact.damping_jacobian
         iterations, fmu_s = 1, 0.0
         if self.scheme == "iterative":
             self._state = self.fmu.get_state() if self._state is None else self._save_state()
@@ -172,14 +165,14 @@ class CoSimulation:
             t1 = time.perf_counter()
             self.fmu.set_inputs()
             self.fmu.do_step(t_ns * 1e-9, self.h)
-            end = self.fmu.outputs().copy()
+            end = self.fmu.outputs()  # reused by the next call: read before any other
             fmu_s += time.perf_counter() - t1
-            predicted = self._predicted(contact, ku, cv, start, end, rail_start)
+            predicted = self._predicted(contact, ku, cv, start, end)
             if self.scheme != "iterative":
                 break
             d_end, v_end = wheelset_kinematics(end)
             after = self.source.contact(n + 1, end_ns, end_ns + self.step_ns, d_end, v_end)
-            residual = float(np.abs(after.generalized_force - predicted).max())
+            residual = kernels.max_abs_difference(after.generalized_force, predicted)
             if residual <= self.tolerance_N or iterations >= self.iterations_max:
                 self._next = after
                 break
@@ -189,6 +182,8 @@ class CoSimulation:
             iterations += 1
         # the residual recorded for the next step is that of this step's accepted iterate
         self._predicted_end = predicted
+        # the rail at this step's end, where the next step starts
+        self._rail_start = (contact.rail_offset, contact.rail_rate)
         return StepRecord(n, t_ns, start, contact, {
             "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": fmu_s / iterations * 1e6,
             "interface_residual": residual, "iterations": iterations,
