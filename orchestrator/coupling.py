@@ -19,6 +19,7 @@ the force the FMU assumed for t_{n+1}, max over the wheelsets' (z, y, roll, yaw)
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -56,10 +57,16 @@ def _raise_if_fault(worst: int, outputs: np.ndarray, step: int, time_ns: int) ->
 
 
 class ContactSource(Protocol):
-    """Where contact comes from: the Zenoh `TrackClient`, or `InProcessContact`."""
+    """Where contact comes from: the Zenoh `TrackClient`, or `InProcessContact`. `send` then
+    `receive` is `contact` in two halves, so that the master can work while the service computes."""
 
     def contact(self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray,
                 velocity: np.ndarray) -> ContactResult: ...
+
+    def send(self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray,
+             velocity: np.ndarray) -> None: ...
+
+    def receive(self) -> ContactResult: ...
 
 
 class InProcessContact:
@@ -68,6 +75,7 @@ class InProcessContact:
     def __init__(self, model: object) -> None:
         self.model = model
         self.last_round_trip_s = float("nan")
+        self._result: ContactResult | None = None
 
     def contact(self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray,
                 velocity: np.ndarray) -> ContactResult:
@@ -75,6 +83,16 @@ class InProcessContact:
         result = self.model.evaluate(step, ns_to_s(time_ns), ns_to_s(end_time_ns),  # type: ignore[attr-defined]
                                      displacement, velocity)
         self.last_round_trip_s = time.perf_counter() - t0
+        return result
+
+    def send(self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray,
+             velocity: np.ndarray) -> None:
+        self._result = self.contact(step, time_ns, end_time_ns, displacement, velocity)
+
+    def receive(self) -> ContactResult:
+        if self._result is None:
+            raise RuntimeError("receive() without send()")
+        result, self._result = self._result, None
         return result
 
 
@@ -142,15 +160,25 @@ class CoSimulation:
                                 self.scheme != "explicit")
         return out
 
-    def step(self, n: int) -> StepRecord:
+    def step(self, n: int, meanwhile: Callable[[], None] | None = None) -> StepRecord:
+        """Communication step n. `meanwhile` is called while the contact at t_n is computed
+        (the run records step n − 1 then: that work overlaps the exchange instead of adding to it)."""
         t_ns = n * self.step_ns
         end_ns = t_ns + self.step_ns
         start = self.fmu.outputs().copy()
         disp, vel = np.empty((4, 4)), np.empty((4, 4))
         _raise_if_fault(kernels.begin_step(start, DIVERGENCE_LIMIT, disp, vel), start, n, t_ns)
         t0 = time.perf_counter()
-        contact = self._next or self.source.contact(n, t_ns, end_ns, disp, vel)
-        rtt_s = time.perf_counter() - t0 if self._next is None else 0.0
+        if self._next is None:
+            self.source.send(n, t_ns, end_ns, disp, vel)
+            if meanwhile is not None:
+                meanwhile()
+            contact = self.source.receive()
+            rtt_s = time.perf_counter() - t0
+        else:  # iterative: the contact at t_n is the previous step's accepted end
+            contact, rtt_s = self._next, 0.0
+            if meanwhile is not None:
+                meanwhile()
         self._next = None
         # interface residual of the previous step: its contact at t_n against what the FMU assumed
         residual = (kernels.max_abs_difference(contact.generalized_force, self._predicted_end)

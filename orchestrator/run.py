@@ -185,6 +185,36 @@ class _StatePublisher:
         self._pub.undeclare()
 
 
+class _StepBook:
+    """What the run does with each finished step: publish it live, track the peaks and contact
+    loss, record it, count it. `settle()` books the pending step; the loop passes it to the next
+    step as the work to do while that step's contact is computed (over Zenoh that hides it in the
+    exchange's wait instead of adding ~40 µs per step)."""
+
+    def __init__(self, scenario: Scenario, u0: np.ndarray, result: RunResult, progress: _Progress,
+                 recorder: Any, live: _StatePublisher | None) -> None:
+        self.pending: Any = None  # the StepRecord of the last step done, not yet booked
+        self.peak, self.loss_steps = np.zeros(v.N_DOF), 0
+        self._u0, self._result, self._progress = u0, result, progress
+        self._recorder, self._live = recorder, live
+        self._start_m, self._speed_mps = scenario.run["start_position_m"], scenario.speed_mps
+
+    def settle(self) -> None:
+        rec, self.pending = self.pending, None
+        if rec is None:
+            return
+        if self._live is not None:
+            self._live.publish(rec.step, rec.time_ns, rec.outputs)
+        np.maximum(self.peak, np.abs(rec.outputs[: v.N_DOF] - self._u0), out=self.peak)
+        self.loss_steps += int(not rec.contact.in_contact.all())
+        if self._recorder is not None:
+            self._recorder.record_step(rec.step, rec.time_ns, rec.outputs, rec.contact, rec.cosim,
+                                       track_position_m=self._start_m + self._speed_mps * rec.time_ns * 1e-9)
+        self._result.steps_done = rec.step + 1
+        self._progress.update(rec.step + 1)
+
+
+
 def _summary_peaks(peak: np.ndarray) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     for i, name in enumerate(v.DOF_NAMES):
@@ -241,23 +271,13 @@ def execute(options: RunOptions) -> RunResult:
                                 wheelset_x_m=wheelset_positions_m(params),
                                 live_port=options.live_port) if out else None
             result = RunResult(scenario, out, 0, n_steps, "completed")
-            peak = np.zeros(v.N_DOF)
-            loss_steps = 0
+            book = _StepBook(scenario, u0, result, progress, recorder, live)
             loop_start = time.perf_counter()
             try:
                 for n in range(n_steps):
-                    rec = sim.step(n)
-                    if live is not None:
-                        live.publish(rec.step, rec.time_ns, rec.outputs)
-                    peak = np.maximum(peak, np.abs(rec.outputs[: v.N_DOF] - u0))
-                    loss_steps += int(not np.all(rec.contact.in_contact))
-                    if recorder is not None:
-                        position_m = (scenario.run["start_position_m"]
-                                      + scenario.speed_mps * rec.time_ns * 1e-9)
-                        recorder.record_step(rec.step, rec.time_ns, rec.outputs, rec.contact,
-                                             rec.cosim, track_position_m=position_m)
-                    result.steps_done = n + 1
-                    progress.update(n + 1)
+                    # step n − 1 is booked while the contact of step n is computed
+                    book.pending = sim.step(n, meanwhile=book.settle)
+                book.settle()
             except KeyboardInterrupt:
                 result.status, result.message = "interrupted", "interrupted by the user (Ctrl-C)"
             except TrackServiceTimeout as exc:
@@ -269,14 +289,15 @@ def execute(options: RunOptions) -> RunResult:
             except VehicleFMUError as exc:
                 result.status, result.message = "diverged", f"vehicle FMU: {exc}"
             finally:
+                book.settle()  # a step finished before the run stopped is booked too
                 if hasattr(sim, "close"):
                     sim.close()
                 if live is not None:
                     live.close()
                 result.loop_s = time.perf_counter() - loop_start
                 result.wall_s = time.perf_counter() - started
-                result.peaks = _summary_peaks(peak)
-                result.contact_loss_s = loss_steps * step_ns * 1e-9
+                result.peaks = _summary_peaks(book.peak)
+                result.contact_loss_s = book.loss_steps * step_ns * 1e-9
                 if recorder is not None:
                     result.indices = _indices_summary(recorder)
                     recorder.close(summary=summary_dict(result))

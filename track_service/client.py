@@ -51,6 +51,7 @@ class TrackClient:
         self._reader = p.ContactReplyReader(run_id)
         self._call_lock = threading.Lock()
         self._seq = 0
+        self._pending: tuple[int, int, int, int, float] | None = None  # step, times, seq, sent at
         # Replies are queued by Zenoh's thread with no Python code of ours (the C queue's put is the
         # callback) and read on the caller's thread: measured ~20 µs per step less than a Python
         # callback that matched the reply and set an Event.
@@ -163,34 +164,56 @@ class TrackClient:
         Ask step n+1 after step n, or step n again (same times) to iterate within a step.
         """
         with self._call_lock:
-            self._seq = self._seq % _SEQ_MAX + 1
-            seq = self._seq
-            payload = self._encoder.encode(
-                step, time_ns, end_time_ns, seq, displacement, velocity
-            )  # raises on non-finite or mis-shaped input, before anything is sent
-            t0 = time.perf_counter()
-            deadline = t0 + self.timeout_s
-            self._pub.put(payload)
-            while True:
-                try:
-                    data = self._replies.get(timeout=max(deadline - time.perf_counter(), 0.0))
-                except queue.Empty:
-                    raise TrackServiceTimeout(
-                        f"track service for run {self.run_id!r} stopped answering: no reply to "
-                        f"step {step} after {self.timeout_s:g} s",
-                        step=step,
-                    ) from None
-                reply = data.payload.to_bytes()
-                result = self._reader.read(reply, step, time_ns, end_time_ns, seq)
-                if result is not None:  # the reply awaited, well formed: the per-step case
-                    break
-                # seq sits at header offset 40; a message too short to carry one matches nothing
-                if len(reply) >= p.HEADER_SIZE and int.from_bytes(reply[40:44], "little") == seq:
-                    result = self._decode_contact_reply(reply, step, time_ns, end_time_ns)  # or raises
-                    break
-                # else a late reply to an earlier request (one that timed out): dropped
-            self.last_round_trip_s = time.perf_counter() - t0
-            return result
+            self.send(step, time_ns, end_time_ns, displacement, velocity)
+            return self.receive()
+
+    def send(
+        self,
+        step: int,
+        time_ns: int,
+        end_time_ns: int,
+        displacement: np.ndarray,
+        velocity: np.ndarray,
+    ) -> None:
+        """The first half of `contact`: publish the request. The caller may do other work while
+        the service computes (the master records the previous step), then calls `receive`.
+        Not thread-safe: one caller, one outstanding request."""
+        if self._pending is not None:
+            raise RuntimeError(f"request for step {self._pending[0]} outstanding: receive() it first")
+        self._seq = self._seq % _SEQ_MAX + 1
+        payload = self._encoder.encode(
+            step, time_ns, end_time_ns, self._seq, displacement, velocity
+        )  # raises on non-finite or mis-shaped input, before anything is sent
+        t0 = time.perf_counter()
+        self._pub.put(payload)
+        self._pending = (step, time_ns, end_time_ns, self._seq, t0)
+
+    def receive(self) -> ContactResult:
+        """The second half of `contact`: wait for the reply to the request `send` published."""
+        if self._pending is None:
+            raise RuntimeError("receive() without send()")
+        (step, time_ns, end_time_ns, seq, t0), self._pending = self._pending, None
+        deadline = t0 + self.timeout_s
+        while True:
+            try:
+                data = self._replies.get(timeout=max(deadline - time.perf_counter(), 0.0))
+            except queue.Empty:
+                raise TrackServiceTimeout(
+                    f"track service for run {self.run_id!r} stopped answering: no reply to "
+                    f"step {step} after {self.timeout_s:g} s",
+                    step=step,
+                ) from None
+            reply = data.payload.to_bytes()
+            result = self._reader.read(reply, step, time_ns, end_time_ns, seq)
+            if result is not None:  # the reply awaited, well formed: the per-step case
+                break
+            # seq sits at header offset 40; a message too short to carry one matches nothing
+            if len(reply) >= p.HEADER_SIZE and int.from_bytes(reply[40:44], "little") == seq:
+                result = self._decode_contact_reply(reply, step, time_ns, end_time_ns)  # or raises
+                break
+            # else a late reply to an earlier request (one that timed out): dropped
+        self.last_round_trip_s = time.perf_counter() - t0
+        return result
 
     def _decode_contact_reply(self, data: bytes, step: int, time_ns: int, end_time_ns: int) -> ContactResult:
         try:
