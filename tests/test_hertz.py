@@ -146,3 +146,67 @@ def test_linearised_normal_stiffness_is_the_tangent_of_the_force_law() -> None:
     assert linearised_normal_stiffness(0.0, params) == 0.0
     with pytest.raises(ValueError, match="normal_force_N"):
         linearised_normal_stiffness(-1.0, params)
+
+
+# ---------------------------------------------------------------- SciPy's numbers without SciPy
+
+
+def _samples_of_m() -> np.ndarray:
+    """Parameters m in [0, 1): uniform, and logarithmically dense at both ends."""
+    rng = np.random.default_rng(20261213)
+    return np.concatenate([rng.random(20000), 10.0 ** rng.uniform(-20, 0, 5000),
+                           1.0 - 10.0 ** rng.uniform(-17, 0, 5000), [0.0, 1e-300, 0.5, 1 - 2**-52]])
+
+
+def test_elliptic_integrals_equal_scipys_bit_for_bit() -> None:
+    from scipy.special import ellipe, ellipk
+
+    from track_service import numerics
+
+    ms = _samples_of_m()
+    ours_k = np.array([numerics.ellipk(float(m)) for m in ms])
+    ours_e = np.array([numerics.ellipe(float(m)) for m in ms])
+    assert ours_k.tobytes() == ellipk(ms).tobytes()
+    assert ours_e.tobytes() == ellipe(ms).tobytes()
+    assert numerics.ellipk(1.0) == math.inf and numerics.ellipe(1.0) == 1.0
+    with pytest.raises(ValueError, match="parameter"):
+        numerics.ellipk(-0.1)
+
+
+def test_the_hertz_shape_equals_the_scipy_solution_bit_for_bit() -> None:
+    """The shape equation solved with scipy.optimize.brentq and scipy.special (as hertz_shape did
+    before track_service.numerics) gives the same m for every axis ratio, hence the same shape."""
+    from scipy.optimize import brentq
+    from scipy.special import ellipe, ellipk
+
+    from track_service import numerics
+
+    rng = np.random.default_rng(7)
+    ratios = np.concatenate([rng.random(400), 10.0 ** rng.uniform(-8, 0, 100),
+                             1.0 - 10.0 ** rng.uniform(-12, -1, 100)])
+    for ratio in map(float, ratios):
+        def scipy_residual(m: float, ratio: float = ratio) -> float:
+            K, E = float(ellipk(m)), float(ellipe(m))
+            return (K - E) / (E / (1.0 - m) - K) - ratio
+
+        def residual(m: float, ratio: float = ratio) -> float:
+            K, E = numerics.ellipk(m), numerics.ellipe(m)
+            return (K - E) / (E / (1.0 - m) - K) - ratio
+
+        lo, hi = 1e-12, 1.0 - 1e-15
+        if scipy_residual(lo) * scipy_residual(hi) > 0.0:
+            continue
+        want = float(brentq(scipy_residual, lo, hi, xtol=1e-16, rtol=1e-15, maxiter=200))
+        assert numerics.brentq(residual, lo, hi, xtol=1e-16, rtol=1e-15, maxiter=200) == want, ratio
+    A, B = curvature_sums_per_m(ContactParameters())
+    assert hertz_shape(A, B, E, NU).parameter_m == 0.43416168551681267  # the paper's wheel on UIC60
+
+
+def test_brentq_refuses_an_unbracketed_or_unconverged_root() -> None:
+    from track_service import numerics
+
+    with pytest.raises(ValueError, match="different signs"):
+        numerics.brentq(lambda x: x * x + 1.0, -1.0, 1.0, 1e-12, 1e-12, 100)
+    with pytest.raises(RuntimeError, match="converge"):
+        numerics.brentq(lambda x: x**3 - 0.3, 0.0, 1.0, 1e-300, 1e-15, 2)
+    assert numerics.brentq(lambda x: x - 0.25, 0.0, 1.0, 1e-16, 1e-15, 100) == 0.25

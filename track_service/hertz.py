@@ -10,7 +10,9 @@ load-dependent quantity is then a power law of N:
 Conventions: a is the semi-axis along the rolling direction x, b along the lateral direction y.
 The major axis lies along the direction of the smaller curvature sum; when B < A (e.g. a worn,
 concave tread) the ellipse is "flipped", a < b. A = B is the circular limit (m = e² = 0).
-scipy's `ellipk`/`ellipe` take the parameter m = e², not the modulus e.
+`ellipk`/`ellipe` take the parameter m = e², not the modulus e; they and the root finder are
+track_service.numerics, SciPy's algorithms in plain Python (equal bit for bit, without SciPy's
+0.25–0.5 s import at every start-up).
 """
 
 from __future__ import annotations
@@ -21,9 +23,8 @@ from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.optimize import brentq
-from scipy.special import ellipe, ellipk
 
+from track_service.numerics import brentq, ellipe, ellipk
 from track_service.parameters import ContactParameters
 from track_service.validation import number
 
@@ -92,15 +93,15 @@ def hertz_shape(A_per_m: float, B_per_m: float, youngs_modulus_Pa: float, poisso
     ratio = a_min / a_max
 
     def residual(m: float) -> float:
-        K, E = float(ellipk(m)), float(ellipe(m))
+        K, E = ellipk(m), ellipe(m)
         return (K - E) / (E / (1.0 - m) - K) - ratio
 
     lo, hi = 1e-12, 1.0 - 1e-15
     if ratio > 1.0 - 1e-12 or residual(lo) * residual(hi) > 0.0:
         m = 0.0  # (near-)circular: the residual cannot be resolved from zero
     else:
-        m = float(brentq(residual, lo, hi, xtol=1e-16, rtol=1e-15, maxiter=200))
-    K, E = float(ellipk(m)), float(ellipe(m))
+        m = brentq(residual, lo, hi, xtol=1e-16, rtol=1e-15, maxiter=200)
+    K, E = ellipk(m), ellipe(m)
     k_e_m = _k_minus_e_over_m(m, K, E)
     g = math.sqrt(1.0 - m)  # minor/major
     # a_maj³ = 3N (K − E)/(2π A_min E* e²)
