@@ -187,6 +187,21 @@ def test_the_orchestrators_call_sequence_is_served(session: zenoh.Session) -> No
             assert_bitwise_equal(got, direct.evaluate(step, p.ns_to_s(t0), p.ns_to_s(t1), disp, vel))
 
 
+def test_a_prepared_step_is_the_same_step_and_a_wrong_guess_is_ignored() -> None:
+    """TrackModel.prepare (the service computes the next step's track while the vehicle steps)."""
+    model = real_model()
+    fresh = model.TrackModel.from_config(model_config())
+    prepared = model.TrackModel.from_config(model_config())
+    for step, (disp, vel) in enumerate(states(6, seed=5)):
+        t0, t1 = p.ns_to_s(step * H_NS), p.ns_to_s((step + 1) * H_NS)
+        if step % 2:
+            prepared.prepare(t0, t1)  # the right guess
+        else:
+            prepared.prepare(t1, p.ns_to_s((step + 3) * H_NS))  # a wrong one
+        want = fresh.evaluate(step, t0, t1, disp, vel)
+        assert_bitwise_equal(prepared.evaluate(step, t0, t1, disp, vel), want)
+
+
 def test_second_run_is_never_answered_with_the_first_runs_data(session: zenoh.Session) -> None:
     model = real_model()
     configs = {"run-a": model_config(8.33, 0.01), "run-b": model_config(20.0, 0.004)}

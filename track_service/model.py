@@ -64,6 +64,7 @@ class TrackModel:
         self._x0 = offsets + self.start_position_m  # x_j(t) = x0_j + V t, the one formula used
         self._x0_both = np.concatenate([self._x0, self._x0])
         self._geometry = irregularity.compiled
+        self._prepared: tuple[float, float, np.ndarray] | None = None  # see prepare()
 
     @classmethod
     def from_config(cls, mapping: Mapping[str, Any]) -> TrackModel:
@@ -126,15 +127,31 @@ class TrackModel:
         and of the contact reply's body (so `out` may be a view of the reply message), and
         `in_contact` (4, 2) bool. The arrays must be C-contiguous float64 of exactly those shapes
         (the compiled kernel does not check): the caller's construction guarantees it."""
-        # One irregularity call for both times: positions at time_s, then at end_time_s.
+        prepared = self._prepared
+        if prepared is not None and prepared[0] == time_s and prepared[1] == end_time_s:
+            geometry = prepared[2]
+        else:
+            geometry = self._rail_geometry(time_s, end_time_s)
+        # One compiled call writes every array of the result into one buffer (the wire body).
+        self.contact_model.evaluate_on_track_into(geometry, self.speed_mps, displacement, velocity, out,
+                                                  in_contact)
+
+    def prepare(self, time_s: float, end_time_s: float) -> None:
+        """Compute the track under the wheelsets for a step expected next, so that `evaluate_into`
+        for exactly these times only evaluates the contact: the service calls it after replying,
+        while the orchestrator steps the vehicle (the irregularity is known ahead; the state is
+        not). Any other times are computed as usual, so a wrong guess costs nothing but time."""
+        self._prepared = (time_s, end_time_s, self._rail_geometry(time_s, end_time_s))
+
+    def _rail_geometry(self, time_s: float, end_time_s: float) -> np.ndarray:
+        """RailGeometry data (3, 2, 2, 8) under the wheelsets at `time_s` (columns 0–3), then at
+        `end_time_s` (4–7): one irregularity call for both times."""
         vt, vt_end = self.speed_mps * time_s, self.speed_mps * end_time_s
         x = np.array((vt, vt, vt, vt, vt_end, vt_end, vt_end, vt_end))
         x += self._x0_both
         geometry = np.zeros((3, 2, 2, 8))
         self._geometry.accumulate(x, geometry)
-        # One compiled call writes every array of the result into one buffer (the wire body).
-        self.contact_model.evaluate_on_track_into(geometry, self.speed_mps, displacement, velocity, out,
-                                                  in_contact)
+        return geometry
 
     def evaluate_relative(self, relative_displacement: np.ndarray, relative_velocity: np.ndarray,
                           yaw_rate_radps: np.ndarray | None = None) -> WheelsetContact:

@@ -126,6 +126,12 @@ class _Run:
                 irregularity = self.reply_encoder.body[_IRREGULARITY].reshape(_IRREGULARITY_SHAPE)
                 message = self.irregularity_encoder.encode(step, time_ns, end_ns, irregularity)
                 self.irregularity_pub.put(message)
+            prepare = getattr(self.model, "prepare", None)
+            if prepare is not None:  # the next step, of the same length, while the vehicle steps
+                try:
+                    prepare(p.ns_to_s(end_ns), p.ns_to_s(2 * end_ns - time_ns))
+                except Exception:  # only a guess: the next request computes its own track
+                    log.debug("preparing the step after %d failed", step, exc_info=True)
             return True
 
     def watch_irregularity_subscribers(self) -> None:
