@@ -25,13 +25,14 @@ from typing import Protocol
 
 import numpy as np
 
-from orchestrator import coupling_kernels as kernels
 from track_service.protocol import ns_to_s
 from track_service.result import ContactResult
 from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import VehicleFMU
 
 WS = slice(9, 25)  # wheelset DOFs in the 25-DOF order
+WS_RATE = slice(v.N_DOF + 9, v.N_DOF + 25)  # their velocities in the FMU outputs
+N_IN = v.INPUTS_PER_WHEELSET
 
 
 # A displacement beyond 1 m or 1 rad is far outside this small-rotation vehicle model: the run
@@ -44,15 +45,14 @@ class DivergenceError(RuntimeError):
 
 
 def check_state(outputs: np.ndarray, step: int, time_ns: int) -> None:
-    _raise_if_fault(kernels.state_fault(outputs, DIVERGENCE_LIMIT), outputs, step, time_ns)
-
-
-def _raise_if_fault(worst: int, outputs: np.ndarray, step: int, time_ns: int) -> None:
-    if worst < 0:
+    # the common case in three operations: a NaN displacement fails the comparison
+    if np.abs(outputs[: v.N_DOF]).max() <= DIVERGENCE_LIMIT and np.isfinite(outputs).all():
         return
+    displacement = outputs[: v.N_DOF]
+    worst = int(np.argmax(np.where(np.isfinite(displacement), np.abs(displacement), np.inf)))
     raise DivergenceError(
         f"the coupled state diverged at step {step} (t = {time_ns * 1e-9:.6f} s): "
-        f"{v.DOF_NAMES[worst]} = {outputs[worst]:.3g}; shorten run.communication_step_s or "
+        f"{v.DOF_NAMES[worst]} = {displacement[worst]:.3g}; shorten run.communication_step_s or "
         "use the newmark coupling")
 
 
@@ -97,20 +97,25 @@ class InProcessContact:
 
 
 def wheelset_kinematics(outputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(4, 4) displacements and velocities of the wheelsets' (z, y, roll, yaw) from FMU outputs."""
-    displacement, velocity = np.empty((4, 4)), np.empty((4, 4))
-    kernels.begin_step(outputs, np.inf, displacement, velocity)
-    return displacement, velocity
+    """(4, 4) displacements and velocities of the wheelsets' (z, y, roll, yaw) from FMU outputs:
+    views of `outputs` (copy it first if it is the FMU's reused buffer)."""
+    return outputs[WS].reshape(4, 4), outputs[WS_RATE].reshape(4, 4)
 
 
 def pack_inputs(inputs: np.ndarray, contact: ContactResult, jacobians: bool,
                 stiffness: np.ndarray | None = None, damping: np.ndarray | None = None) -> None:
-    """Write the contact into the FMU input vector (layout: vehicle_fmu/variables.py); the
-    Jacobians `stiffness`, `damping` (4, 4, 4) instead of the contact's when given."""
-    kernels.pack_inputs(inputs, contact.generalized_force,
-                        contact.stiffness_jacobian if stiffness is None else stiffness,
-                        contact.damping_jacobian if damping is None else damping,
-                        contact.rail_offset, contact.rail_rate, jacobians)
+    """Write the contact into the FMU input vector (layout: vehicle_fmu/variables.py)."""
+    block = inputs.reshape(v.N_WHEELSETS, N_IN)
+    block[:, v.IN_FORCE:v.IN_FORCE + 4] = contact.generalized_force
+    if jacobians:
+        ku = contact.stiffness_jacobian if stiffness is None else stiffness
+        cv = contact.damping_jacobian if damping is None else damping
+        block[:, v.IN_DFDU:v.IN_DFDU + 16] = ku.reshape(4, 16)
+        block[:, v.IN_DFDV:v.IN_DFDV + 16] = cv.reshape(4, 16)
+    else:
+        block[:, v.IN_DFDU:v.IN_DFDV + 16] = 0.0
+    block[:, v.IN_RAIL:v.IN_RAIL + 4] = contact.rail_offset
+    block[:, v.IN_RAIL_RATE:v.IN_RAIL_RATE + 4] = contact.rail_rate
 
 
 @dataclass
@@ -137,6 +142,9 @@ class CoSimulation:
         self._next: ContactResult | None = None  # contact at t_n already known (iterative)
         self._predicted_end: np.ndarray | None = None  # force the FMU assumed for t_n
         self._rail_start: tuple[np.ndarray, np.ndarray] | None = None  # rail (offset, rate) at t_n
+        # (contact, ku, cv, start, end, rail_start) of the step just done: see _settle_prediction
+        self._to_predict: tuple[ContactResult, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                tuple[np.ndarray, np.ndarray]] | None = None
         self._state: object | None = None
 
     def initialize(self, initial_displacement: np.ndarray, start_ns: int = 0) -> None:
@@ -152,13 +160,22 @@ class CoSimulation:
         self.fmu.initialize(start_ns * 1e-9)
 
     def _predicted(self, contact: ContactResult, ku: np.ndarray, cv: np.ndarray,
-                   start: np.ndarray, end: np.ndarray) -> np.ndarray:
+                   start: np.ndarray, end: np.ndarray,
+                   rail_start: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         """The force the FMU's linearisation gives at the step end (4, 4)."""
-        out = np.empty((4, 4))
-        kernels.predicted_force(out, contact.generalized_force, ku, cv, start, end, self._rail_start[0],
-                                self._rail_start[1], contact.rail_offset, contact.rail_rate,
-                                self.scheme != "explicit")
-        return out
+        if self.scheme == "explicit":
+            return contact.generalized_force.copy()
+        du = (end[WS] - start[WS]).reshape(4, 4) - (contact.rail_offset - rail_start[0])
+        dv = (end[WS_RATE] - start[WS_RATE]).reshape(4, 4) - (contact.rail_rate - rail_start[1])
+        return contact.generalized_force + np.einsum("wij,wj->wi", ku, du) + np.einsum(
+            "wij,wj->wi", cv, dv)
+
+    def _settle_prediction(self) -> None:
+        """The prediction of the step just done, computed late: while the next contact is being
+        computed, where it costs no time (it is only needed when that contact arrives)."""
+        if self._to_predict is not None:
+            self._predicted_end = self._predicted(*self._to_predict)
+            self._to_predict = None
 
     def step(self, n: int, meanwhile: Callable[[], None] | None = None) -> StepRecord:
         """Communication step n. `meanwhile` is called while the contact at t_n is computed
@@ -166,23 +183,28 @@ class CoSimulation:
         t_ns = n * self.step_ns
         end_ns = t_ns + self.step_ns
         start = self.fmu.outputs().copy()
-        disp, vel = np.empty((4, 4)), np.empty((4, 4))
-        _raise_if_fault(kernels.begin_step(start, DIVERGENCE_LIMIT, disp, vel), start, n, t_ns)
+        check_state(start, n, t_ns)
         t0 = time.perf_counter()
         if self._next is None:
-            self.source.send(n, t_ns, end_ns, disp, vel)
+            self.source.send(n, t_ns, end_ns, *wheelset_kinematics(start))
+            self._settle_prediction()
             if meanwhile is not None:
                 meanwhile()
             contact = self.source.receive()
             rtt_s = time.perf_counter() - t0
         else:  # iterative: the contact at t_n is the previous step's accepted end
             contact, rtt_s = self._next, 0.0
+            self._settle_prediction()
             if meanwhile is not None:
                 meanwhile()
         self._next = None
         # interface residual of the previous step: its contact at t_n against what the FMU assumed
-        residual = (kernels.max_abs_difference(contact.generalized_force, self._predicted_end)
+        residual = (float(np.abs(contact.generalized_force - self._predicted_end).max())
                     if self._predicted_end is not None else 0.0)
+        # rail at the step start = what the previous exchange gave as its end
+        rail_start = self._rail_start
+        if rail_start is None:
+            raise RuntimeError("CoSimulation.step() before initialize()")
         # the contact's arrays are never written to: the Jacobians are used without copies
         ku, cv = contact.stiffness_jacobian, contact.damping_jacobian
         iterations, fmu_s = 1, 0.0
@@ -193,23 +215,24 @@ class CoSimulation:
             t1 = time.perf_counter()
             self.fmu.set_inputs()
             self.fmu.do_step(t_ns * 1e-9, self.h)
-            end = self.fmu.outputs()  # reused by the next call: read before any other
+            end = self.fmu.outputs()  # the FMU's reused buffer
             fmu_s += time.perf_counter() - t1
-            predicted = self._predicted(contact, ku, cv, start, end)
             if self.scheme != "iterative":
+                self._to_predict = (contact, ku, cv, start, end.copy(), rail_start)
                 break
-            d_end, v_end = wheelset_kinematics(end)
+            predicted = self._predicted(contact, ku, cv, start, end, rail_start)
+            d_end, v_end = (a.copy() for a in wheelset_kinematics(end))
             after = self.source.contact(n + 1, end_ns, end_ns + self.step_ns, d_end, v_end)
-            residual = kernels.max_abs_difference(after.generalized_force, predicted)
+            residual = float(np.abs(after.generalized_force - predicted).max())
             if residual <= self.tolerance_N or iterations >= self.iterations_max:
                 self._next = after
+                # the residual recorded for the next step is that of this step's accepted iterate
+                self._predicted_end = predicted
                 break
             ku = 0.5 * (contact.stiffness_jacobian + after.stiffness_jacobian)
             cv = 0.5 * (contact.damping_jacobian + after.damping_jacobian)
             self.fmu.set_state(self._state)
             iterations += 1
-        # the residual recorded for the next step is that of this step's accepted iterate
-        self._predicted_end = predicted
         # the rail at this step's end, where the next step starts
         self._rail_start = (contact.rail_offset, contact.rail_rate)
         return StepRecord(n, t_ns, start, contact, {
