@@ -173,15 +173,24 @@ class _StatePublisher:
 
         from track_service import keys
         from track_service.protocol import VehicleStateEncoder
+        from track_service.zenoh_config import has_matching
 
         self._encoder = VehicleStateEncoder(run_id)
         self._pub = session.declare_publisher(keys.vehicle_state_key(run_id), express=False,
                                               congestion_control=zenoh.CongestionControl.DROP)
+        # nobody watching: nothing to encode or send (kept by a listener, not asked every step)
+        self._listener = self._pub.declare_matching_listener(self._on_matching)
+        self._watched = has_matching(self._pub)
+
+    def _on_matching(self, status: Any) -> None:
+        self._watched = bool(status.matching)
 
     def publish(self, step: int, time_ns: int, outputs: np.ndarray) -> None:
-        self._pub.put(bytes(self._encoder.encode(step, time_ns, outputs)))
+        if self._watched:
+            self._pub.put(bytes(self._encoder.encode(step, time_ns, outputs)))
 
     def close(self) -> None:
+        self._listener.undeclare()
         self._pub.undeclare()
 
 
