@@ -216,6 +216,15 @@ def test_warm_up_compiles_every_per_step_kernel() -> None:
     for compiled in (contact._on_track, contact._contact, contact._rail, contact._penetrations,
                      irregularities._accumulate):
         assert compiled.signatures, compiled
+    # the service's fast path: read-only views of the request, as ContactRequestReader makes them
+    model = TrackModel.from_config({"speed_mps": 20.0})
+    request = bytes(p.ContactRequestEncoder("warm").encode(0, 0, 10_000_000, 0, np.zeros((4, 4)),
+                                                           np.zeros((4, 4))))  # as Zenoh delivers it
+    _, time_ns, end_ns, _, displacement, velocity = p.ContactRequestReader("warm").read(request)
+    known = list(contact._on_track.signatures)
+    model.evaluate_into(p.ns_to_s(time_ns), p.ns_to_s(end_ns), displacement, velocity,
+                        np.empty(BUFFER_SIZE), np.empty((4, 2), dtype=np.bool_))
+    assert contact._on_track.signatures == known  # nothing new to load or compile at a first step
 
 
 @pytest.mark.slow

@@ -189,6 +189,12 @@ def warm_up() -> float:
         "stochastic": {"spectrum": "fra", "track_class": 6, "bands": 2, "wavelength_max_m": 3.0}}})
     zero = np.zeros((4, 4))
     model.evaluate(0, 0.0, 1e-3, model.static_relative_displacement(), zero)  # irregularity, _on_track
+    # the service's fast path hands _on_track read-only views of the request bytes, another
+    # specialisation: unwarmed, a service's first reply loaded it (16 ms) or, on a fresh machine,
+    # compiled it (1.4 s) — measured 2026-12-13, docs/startup.md
+    request = np.frombuffer(bytes(2 * 16 * 8)).reshape(2, 4, 4)
+    model.evaluate_into(0.0, 1e-3, request[0], request[1], np.empty(BUFFER_SIZE),
+                        np.empty((4, 2), dtype=np.bool_))
     model.rail_motion(0.0)  # _rail alone
     model.evaluate_relative(zero, zero)  # _contact alone
     model.contact_model.penetration_m(zero)
