@@ -8,7 +8,6 @@ full nonlinear contact at every step (the rail is where the track model says at 
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 from orchestrator.coupling import WS, StepRecord
 from orchestrator.equilibrium import (
@@ -39,6 +38,11 @@ class MonolithicReference:
         self.max_newton = max_newton
         self.tol = relative_tolerance * float(np.abs(self.f_g).sum())
         self.base_tangent = K + self.a0 * M + self.a1 * C
+        # imported here, not at the top: every run imports this module (run.make_simulator) and
+        # scipy.linalg cost 0.12–0.2 s of its start-up (measured 2026-12-13, docs/startup.md)
+        import scipy.linalg
+
+        self._solve = scipy.linalg.solve
         self.u = self.v = self.a = np.zeros(25)
         self.evaluations = 0
 
@@ -70,7 +74,7 @@ class MonolithicReference:
                 break
             tangent = (self.base_tangent - contact_stiffness(result)
                        - self.a1 * wheelset_blocks(result.damping_jacobian))
-            du = scipy.linalg.solve(tangent, residual)
+            du = self._solve(tangent, residual)
             u = u - du
             # an update at round-off level: one more evaluation at u and done
             at_roundoff = float(np.abs(du).max()) <= 1e-13

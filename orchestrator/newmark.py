@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 BETA, GAMMA = 0.25, 0.5
 
@@ -29,7 +28,12 @@ class LinearNewmark:
         self.a0 = 1.0 / (BETA * dt_s**2)
         self.a1 = GAMMA / (BETA * dt_s)
         self.a2 = 1.0 / (BETA * dt_s)
+        # imported here, not at the top: every run imports this module (through monolithic) and
+        # scipy.linalg cost 0.12–0.2 s of its start-up (measured 2026-12-13, docs/startup.md)
+        import scipy.linalg
+
         self._lu = scipy.linalg.lu_factor(K + self.a0 * M + self.a1 * C)
+        self._lu_solve = scipy.linalg.lu_solve
 
     def initial_state(self, u0: np.ndarray, v0: np.ndarray, f0: np.ndarray) -> NewmarkState:
         a0 = np.linalg.solve(self.M, f0 - self.C @ v0 - self.K @ u0)
@@ -38,7 +42,7 @@ class LinearNewmark:
     def step(self, s: NewmarkState, f_next: np.ndarray) -> NewmarkState:
         rhs = (f_next + self.M @ (self.a0 * s.u + self.a2 * s.v + s.a)
                + self.C @ (self.a1 * s.u + s.v))
-        u = scipy.linalg.lu_solve(self._lu, rhs)
+        u = self._lu_solve(self._lu, rhs)
         a = self.a0 * (u - s.u) - self.a2 * s.v - s.a
         v = s.v + self.dt * ((1 - GAMMA) * s.a + GAMMA * a)
         return NewmarkState(u, v, a)

@@ -175,3 +175,24 @@ def test_modal_on_track_json_reports_both_analyses() -> None:
     data = json.loads(out)
     assert data["rigid_body_modes"] == 5 and data["on_track"]["rigid_body_modes"] == 0
     assert data["on_track"]["hertz_stiffness_N_per_m"] == pytest.approx(1.416e9, rel=0.01)
+
+
+def test_the_numpy_eigensolver_agrees_with_scipys(vehicle_matrices) -> None:
+    """modal_analysis solves K φ = λ M φ in numpy (no scipy.linalg import at a run's start-up):
+    the eigenvalues of scipy.linalg.eigh to round-off, mass-normalised, free and on track."""
+    from orchestrator.modal_command import on_track_stiffness
+    from vehicle_fmu.modal import generalized_eigh
+
+    M, _, K = vehicle_matrices
+    K_track, _ = on_track_stiffness(M, K, 9.81)
+    for stiffness in (K, K_track):
+        want = scipy.linalg.eigh(stiffness, M, eigvals_only=True)
+        got, phi = generalized_eigh(stiffness, M)
+        scale = np.abs(want).max()
+        assert np.abs(got - want).max() <= 1e-13 * scale
+        elastic = want > 1e-9 * scale
+        assert np.allclose(got[elastic], want[elastic], rtol=1e-10, atol=0)
+        assert np.abs(phi.T @ M @ phi - np.eye(25)).max() < 1e-13
+        assert np.abs(stiffness @ phi - M @ phi * got).max() < 1e-14 * np.abs(stiffness).max()
+    with pytest.raises(np.linalg.LinAlgError):
+        generalized_eigh(K, -M)

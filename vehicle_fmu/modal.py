@@ -13,7 +13,6 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-import scipy.linalg
 
 from vehicle_fmu.variables import DOF_NAMES
 
@@ -95,9 +94,24 @@ def dominant_dofs(shape: np.ndarray, mass_diag: np.ndarray, share: float = 0.8) 
     return names
 
 
+def generalized_eigh(K: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending) and mass-normalised eigenvectors (φᵀ M φ = I) of K φ = λ M φ, K
+    symmetric, M symmetric positive definite: with M = L Lᵀ (Cholesky) the standard problem
+    L⁻¹ K L⁻ᵀ y = λ y, φ = L⁻ᵀ y — the reduction of LAPACK's dsygvd behind scipy.linalg.eigh(K, M),
+    in numpy: importing scipy.linalg cost 0.12–0.2 s of every run's start-up (measured
+    2026-12-13, docs/startup.md). The modal table's numbers agree with scipy.linalg.eigh's to
+    1e-14 relative for the free vehicle and 1e-11 with the contact's stiffness added, both at
+    round-off (‖Kφ − λMφ‖/‖K‖ ≈ 1e-16 for either solver). Raises numpy.linalg.LinAlgError when M
+    is not positive definite."""
+    L = np.linalg.cholesky(M)
+    reduced = np.linalg.solve(L, np.linalg.solve(L, K).T)  # L⁻¹ (L⁻¹ K)ᵀ = L⁻¹ K L⁻ᵀ
+    eigenvalues, y = np.linalg.eigh(reduced)  # reads the lower triangle, as dsygvd does
+    return eigenvalues, np.linalg.solve(L.T, y)
+
+
 def modal_analysis(M: np.ndarray, C: np.ndarray, K: np.ndarray,
                    wavelengths_m: Sequence[float] = DEFAULT_WAVELENGTHS_M) -> ModalResult:
-    omega2, phi = scipy.linalg.eigh(K, M)  # phi is mass-normalised
+    omega2, phi = generalized_eigh(K, M)  # phi is mass-normalised
     omega_max = math.sqrt(max(omega2.max(), 0.0))
     rigid = omega2 < (1e-6 * omega_max) ** 2
     modal_c = phi.T @ C @ phi
