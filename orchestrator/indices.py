@@ -118,6 +118,43 @@ class SlidingMean:
             self._inv_count = 1.0 / self._count
         np.multiply(self._sum, self._inv_count, out=out)
 
+    def push_batch(self, values: np.ndarray, out: np.ndarray) -> None:
+        """`push` of each row of `values` (B, *shape) in turn, row b's mean into `out[b]`.
+
+        Bit for bit the same as B calls of `push`: the running sum is one sequential
+        `np.cumsum` over (sum, +value, -oldest, +value, -oldest, ...), i.e. the same additions
+        and subtractions in the same order, and the exact sum is recomputed at the same wraps.
+        """
+        n_rows = len(values)
+        size = self._sum.size
+        v = values.reshape(n_rows, size)
+        ring = self._ring.reshape(self.n, size)
+        means = np.empty((n_rows, size))
+        t = 0
+        while t < n_rows:
+            m = min(n_rows - t, self.n - self._i)  # pushes up to and including the next wrap
+            seg = v[t:t + m]
+            steps = np.empty((2 * m + 1, size))
+            steps[0] = self._sum.reshape(size)
+            steps[1::2] = seg
+            np.negative(ring[self._i:self._i + m], out=steps[2::2])
+            sums = np.cumsum(steps, axis=0)[2::2]
+            ring[self._i:self._i + m] = seg
+            self._i += m
+            if self._i == self.n:
+                self._i = 0
+                self._sum[...] = self._ring.sum(axis=0)
+                sums[-1] = self._sum.reshape(size)
+            else:
+                self._sum[...] = sums[-1].reshape(self._sum.shape)
+            counts = np.minimum(np.arange(self._count + 1, self._count + m + 1), self.n)
+            np.multiply(sums, (1.0 / counts)[:, None], out=means[t:t + m])
+            if self._count < self.n:
+                self._count = int(counts[-1])
+                self._inv_count = 1.0 / self._count
+            t += m
+        out[...] = means.reshape(out.shape)
+
 
 class IndexCalculator:
     """Streaming indices: call `update` (or `step`) once per communication step."""
@@ -250,6 +287,74 @@ class IndexCalculator:
             np.maximum(self._max, self._tracked, out=self._max)
             np.minimum(self._min_sy, self._sy, out=self._min_sy)
         self._k = k + 1
+
+    def step_batch(self, vehicle_outputs: np.ndarray, normal_force_N: np.ndarray,
+                   lateral_force_N: np.ndarray, axle_lateral_N: np.ndarray, out: np.ndarray) -> None:
+        """`step` for B steps at once: `vehicle_outputs` (B, 75), `normal_force_N` and
+        `lateral_force_N` (B, 4, 2), `axle_lateral_N` = generalized_force[:, :, 1] (B, 4).
+        `out` (B, N_VALUES) receives each step's `values`; `values` ends as the last step's.
+
+        Bit for bit the same as B calls of `step` (tests/test_indices.py): the same elementwise
+        operations, the sliding means by `SlidingMean.push_batch`, the Sperling windows evaluated
+        at the same steps on the same samples, the maxima folded row by row.
+        """
+        n_rows = len(vehicle_outputs)
+        if n_rows == 0:
+            return
+        k0 = self._k
+        ks = np.arange(k0, k0 + n_rows)
+        prev_dq, prev_limit = self.values[_DQ].copy(), self.values[_SY_LIMIT].copy()
+
+        # the static load: the first step with every wheel loaded, unless known
+        first_loaded = 0
+        if self.static_wheel_load_N is None:
+            hits = np.flatnonzero(np.all(normal_force_N.reshape(n_rows, -1) > 0.0, axis=1))
+            first_loaded = int(hits[0]) if hits.size else n_rows
+            if hits.size:
+                self._set_static_load(normal_force_N[first_loaded])
+
+        # Sperling: the car body accelerations into the ring, windows at the same steps as `step`
+        outputs = vehicle_outputs
+        az, pa = outputs[:, _Z_ACCEL], outputs[:, _PITCH_ACCEL]
+        ay = -self.floor_height_m * outputs[:, _ROLL_ACCEL] + self._tilt_g * outputs[:, _ROLL]
+        samples = np.stack((az, az - self._bogie_x[0] * pa, az - self._bogie_x[1] * pa, ay))
+        n_s = self._n_sperling
+        later = ks + 1 - n_s
+        updates = np.flatnonzero((later >= 0) & (later % self._sperling_every == 0)).tolist()
+        start = 0
+        for end in [*updates, n_rows - 1]:
+            first = max(start, end + 1 - n_s)  # older samples of the segment are overwritten anyway
+            self._accel[:, ks[first:end + 1] % n_s] = samples[:, first:end + 1]
+            out[start:end + 1, _WZ] = self.values[_WZ]
+            if updates and end == updates[0]:
+                updates.pop(0)
+                self._k = k0 + end  # the window's last step, as `step` sees it
+                self._update_sperling(int(ks[end] % n_s) + 1)
+                out[end, _WZ] = self.values[_WZ]
+            start = end + 1
+
+        # Nadal, wheel unloading, Prud'homme, distance
+        work = np.abs(lateral_force_N) / np.maximum(normal_force_N, self._min_q)
+        self._nadal.push_batch(work, out[:, _YQ])
+        out[:first_loaded, _DQ] = prev_dq
+        out[:first_loaded, _SY_LIMIT] = prev_limit
+        if first_loaded < n_rows:
+            loaded = normal_force_N[first_loaded:].reshape(-1, 2 * N_WHEELSETS)
+            out[first_loaded:, _DQ] = ((self.static_wheel_load_N.reshape(-1) - loaded)
+                                       * self._inv_q0.reshape(-1))
+            out[first_loaded:, _SY_LIMIT] = self.prudhomme_limit_N
+        self._prud.push_batch(axle_lateral_N, out[:, _SY])
+        out[:, _DIST] = ks * self.dt_s * self.speed_mps
+
+        # maxima of Y/Q, ΔQ/Q, ΣY and the minimum of ΣY: folded row by row from the running ones
+        first_max = max(first_loaded, self._settle_steps - k0, 0)
+        if first_max < n_rows:
+            tracked = out[first_max:, _YQ.start:_SY.stop]
+            np.maximum.reduce(np.vstack((self._max, tracked)), axis=0, out=self._max)
+            np.minimum.reduce(np.vstack((self._min_sy, out[first_max:, _SY])), axis=0,
+                              out=self._min_sy)
+        self.values[...] = out[-1]
+        self._k = k0 + n_rows
 
     def _update_sperling(self, start: int) -> None:
         # the ring in time order: oldest sample at `start`

@@ -30,6 +30,10 @@ WORLD = "world"
 
 # output index (OUTPUT_NAMES) of each frame's z DOF
 _Z_IDX = (0, 3, 6, 9, 13, 17, 21)
+_Y_IDX = (10, 14, 18, 22)  # the wheelsets' y DOFs
+# the two angles of each frame: roll, then pitch (car body, bogies) or yaw (wheelsets)
+_ANGLE_IDX = ((1, 4, 7, 11, 15, 19, 23), (2, 5, 8, 12, 16, 20, 24))
+N_DOF_USED = 25  # the displacements
 
 # Quaternion (x, y, z, w) of Rz(ψ) Ry(θ) Rx(φ) from the products V[i, j, k] = R_i P_j Y_k of
 # R = (cos φ/2, sin φ/2), P = (cos θ/2, sin θ/2), Y = (cos ψ/2, sin ψ/2); column 4i + 2j + k.
@@ -88,6 +92,8 @@ class VehicleFrames:
         self._z0 = [g.carbody_height_m, g.bogie_height_m, g.bogie_height_m] + [g.wheel_radius_m] * 4
         self._scale = float(motion_scale)
         self.values: list[float] = [0.0] * (7 * N_FRAMES)
+        self._x0_array = np.array(self._x0)
+        self._z0_array = np.array(self._z0)
 
     def update(self, vehicle_outputs: np.ndarray, track_position_m: float) -> None:
         u = vehicle_outputs[:25].tolist()
@@ -115,6 +121,33 @@ class VehicleFrames:
             qz.append(cr * sy)
             qw.append(cr * cy)
         self.values = tx + ty + tz + qx + qy + qz + qw
+
+    def update_batch(self, vehicle_outputs: np.ndarray, track_position_m: np.ndarray,
+                     out: np.ndarray) -> None:
+        """`update` for B steps at once: `vehicle_outputs` (B, 75), `track_position_m` (B,);
+        `out` (B, 49) receives each step's `values`. The same operations as `update`, elementwise
+        (cos and sin from `math`, so the bits are those of `update` on any platform)."""
+        n_rows = len(vehicle_outputs)
+        s = self._scale
+        u = vehicle_outputs[:, :N_DOF_USED]
+        out[:, 0:7] = track_position_m[:, None] + self._x0_array
+        out[:, 7:10] = 0.0
+        np.multiply(s, u[:, _Y_IDX], out=out[:, 10:14])
+        out[:, 14:21] = self._z0_array + s * u[:, _Z_IDX]
+        half = ((0.5 * s) * u[:, _ANGLE_IDX]).ravel().tolist()  # (B, 14): body roll/pitch, ws roll/yaw
+        cos = np.fromiter(map(math.cos, half), float, len(half)).reshape(n_rows, 2, 7)
+        sin = np.fromiter(map(math.sin, half), float, len(half)).reshape(n_rows, 2, 7)
+        c1, c2, s1, s2 = cos[:, 0], cos[:, 1], sin[:, 0], sin[:, 1]  # angle 1: roll; 2: pitch | yaw
+        q = out[:, 21:49].reshape(n_rows, 4, N_FRAMES)
+        b, w = slice(0, 3), slice(3, 7)
+        np.multiply(s1[:, b], c2[:, b], out=q[:, 0, b])     # bodies: x = sr cp
+        np.multiply(c1[:, b], s2[:, b], out=q[:, 1, b])     # y = cr sp
+        np.multiply(-s1[:, b], s2[:, b], out=q[:, 2, b])    # z = -sr sp
+        np.multiply(c1[:, b], c2[:, b], out=q[:, 3, b])     # w = cr cp
+        np.multiply(s1[:, w], c2[:, w], out=q[:, 0, w])     # wheelsets: x = sr cy
+        np.multiply(s1[:, w], s2[:, w], out=q[:, 1, w])     # y = sr sy
+        np.multiply(c1[:, w], s2[:, w], out=q[:, 2, w])     # z = cr sy
+        np.multiply(c1[:, w], c2[:, w], out=q[:, 3, w])     # w = cr cy
 
     @property
     def translation(self) -> np.ndarray:
