@@ -14,15 +14,24 @@ DEFAULT_LIVE_PORT = 8765
 
 
 class LiveSink:
-    """A foxglove-sdk WebSocket server with one JSON channel per recorded topic."""
+    """A foxglove-sdk WebSocket server with one JSON channel per recorded topic.
+
+    `start()` after the channels known at the start are added: a client that connects then is
+    advertised all of them at once (a client connecting while they were being added could see
+    only some in its first advertisement)."""
 
     def __init__(self, port: int, host: str = "127.0.0.1") -> None:
         import foxglove
 
         self._foxglove = foxglove
-        self._server = foxglove.start_server(name="railcosim", host=host, port=port)
-        self.port = self._server.port
+        self._host, self.port = host, port
+        self._server: Any = None
         self._channels: dict[int, Any] = {}
+
+    def start(self) -> None:
+        self._server = self._foxglove.start_server(name="railcosim", host=self._host,
+                                                   port=self.port)
+        self.port = self._server.port
 
     def add_channel(self, channel_id: int, topic: str, schema: Mapping[str, Any]) -> None:
         # a dict schema is a JSON channel whose schema name is its title (foxglove.* well-known)
@@ -35,4 +44,5 @@ class LiveSink:
                 channel.log(data, log_time=time_ns)
 
     def close(self) -> None:
-        self._server.stop()
+        if self._server is not None:
+            self._server.stop()

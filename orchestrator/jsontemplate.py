@@ -55,6 +55,8 @@ class JsonTemplate:
         raw = orjson.dumps(_with_slot_text(skeleton), option=orjson.OPT_SERIALIZE_NUMPY)
         parts = _SLOT_BYTES.split(raw)  # constant, slot index, constant, ..., constant
         self.slot_indices: tuple[int, ...] = tuple(int(i) for i in parts[1::2])
+        # the constant text before, between and after the slots (one more than slots)
+        self.constants: tuple[bytes, ...] = tuple(parts[0::2])
         self._pieces: list[bytes | None] = list(parts)
         self._pieces[1::2] = [None] * len(self.slot_indices)
         self._constant = raw if not self.slot_indices else None

@@ -5,8 +5,11 @@ The engine behind `orchestrator.recording.Recorder`. It runs in the recorder pro
 It checks nothing per step (the Recorder checks every step before handing it over) and does not
 rename the `.part` file (the Recorder does, once the file is finished).
 
-Per step, every number is formatted once (jsontemplate), the 19 messages go into the open chunk
-in one write (mcap_batch), and the sink (write_thread) appends and flushes every flush interval.
+Steps come in batches (the recorder process takes up to 64 from its ring; in-process, one step
+or 32): the indices (IndexCalculator.step_batch) and the frames (VehicleFrames.update_batch) of
+the whole batch at once, every number of the batch formatted by one orjson call and every record
+of the batch made by one join (mcap_format), the records written into the open chunk a run of
+steps at a time (mcap_batch), the sink (write_thread) flushing every flush interval.
 """
 
 from __future__ import annotations
@@ -16,7 +19,6 @@ import resource
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from operator import attrgetter
 from typing import Any, BinaryIO
 
 import numpy as np
@@ -26,8 +28,9 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from orchestrator import schemas
 from orchestrator.indices import SIDES, IndexCalculator
-from orchestrator.jsontemplate import JsonTemplate, Slot, merge, nest, number_tokens
+from orchestrator.jsontemplate import JsonTemplate, Slot, merge, nest
 from orchestrator.mcap_batch import StepAppender
+from orchestrator.mcap_format import BatchFormatter
 from orchestrator.scene import (
     DEFAULT_GEOMETRY,
     N_FRAMES,
@@ -36,8 +39,18 @@ from orchestrator.scene import (
     frame_transforms_skeleton,
     scene_update_skeleton,
 )
+from orchestrator.step_batch import (
+    COSIM_NUMBERS,
+    RAW_FLOATS,
+    CosimEncoder,
+    CosimFormatter,
+    StepBatch,
+    copy_step,
+    raw_slice,
+)
+from orchestrator.step_ring import COSIM_CAPACITY
 from orchestrator.write_thread import SyncSink, ThreadSink
-from track_service.result import ContactResult
+from track_service.result import ARRAY_FIELDS, ContactResult
 
 N_OUTPUTS = 75
 N_DOF = 25
@@ -54,13 +67,19 @@ _IRR = _GEN + 16                           # irregularity_m (4, 2, 2)
 _TRANS = _IRR + 16                         # frame translations (3, 7)
 _ROT = _TRANS + 3 * N_FRAMES               # frame rotations (4, 7)
 _IDX = _ROT + 4 * N_FRAMES                 # IndexCalculator.values
-_TRUE, _FALSE = b"true", b"false"
+N_BOOLS = 8                                # in_contact, after the numbers and the timestamp
 # ContactResult fields of the step vector after the 75 outputs, in its order
 WHEEL_ARRAYS = ("normal_force_N", "longitudinal_force_N", "lateral_force_N", "spin_moment_Nm",
                 "creepage_longitudinal", "creepage_lateral", "creepage_spin_per_m",
                 "semi_axis_a_m", "semi_axis_b_m", "saturation")
-VECTOR_ARRAYS = (*WHEEL_ARRAYS, "generalized_force", "irregularity_m")
-_vector_arrays = attrgetter(*VECTOR_ARRAYS)
+# the outputs and the per-wheel fields are adjacent in a step's raw numbers: one copy
+if tuple(ARRAY_FIELDS)[:len(WHEEL_ARRAYS)] != WHEEL_ARRAYS:
+    raise ImportError("mcap_run: ARRAY_FIELDS no longer starts with WHEEL_ARRAYS")
+_RAW_GEN, _RAW_IRR = raw_slice("generalized_force"), raw_slice("irregularity_m")
+_RAW_NORMAL, _RAW_LATERAL = raw_slice("normal_force_N"), raw_slice("lateral_force_N")
+_RAW_IN_CONTACT = raw_slice("in_contact")
+MAX_BATCH = 64  # steps formatted at once (larger batches are split in powers of two)
+IN_PROCESS_BATCH = 32  # steps the writer-thread mode collects before formatting them
 
 
 @dataclass
@@ -134,11 +153,6 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: kB
 
 
-def _timestamp_token(time_ns: int) -> bytes:
-    sec, nsec = divmod(time_ns, 1_000_000_000)
-    return b'{"sec":%d,"nsec":%d}' % (sec, nsec)
-
-
 def _dof_skeleton(first_dof: int, dofs: Sequence[str]) -> dict[str, Slot]:
     """Fields of a /vehicle message: displacements, then rates, then accelerations."""
     fields: dict[str, Slot] = {}
@@ -178,6 +192,12 @@ class McapRun:
         self._steps = 0
         self._message_count = 0
         self._cosim_channel: int | None = None
+        self._cosim: CosimFormatter | None = None
+        self._formatter: BatchFormatter | None = None
+        # in-process: steps collected here before they are formatted (1 in the caller's thread:
+        # the file grows step by step; 32 with the writer thread)
+        self._batch_limit = IN_PROCESS_BATCH if config.background else 1
+        self._pending = _PendingSteps(self._batch_limit)
         self._schema_of: dict[int, Mapping[str, Any]] = {}
         self._live = None
         try:
@@ -192,6 +212,8 @@ class McapRun:
             for name, data in config.metadata:
                 self._writer.add_metadata(name, data)
             self._setup_channels(config.track_length_m, config.geometry)
+            if self._live is not None:
+                self._live.start()  # every channel but /cosim/step is known: one advertisement
             self._writer.flush()  # header and metadata reach the file before the first step
             appender = StepAppender(self._writer, fast=config.fast_append)
             self.fast_append = appender.fast
@@ -223,7 +245,8 @@ class McapRun:
         n_numbers = _IDX + len(self.indices.values)
         ts_slot = n_numbers
         bool_base = n_numbers + 1
-        self._vec = np.zeros(n_numbers)
+        self._n_numbers = n_numbers
+        self._numbers = np.empty((MAX_BATCH, n_numbers))  # the batch's numbers, one row a step
 
         body_id = self._schema(schemas.vehicle_body_schema())
         wheelset_id = self._schema(schemas.vehicle_wheelset_schema())
@@ -259,44 +282,67 @@ class McapRun:
         add("/scene", scene_id, scene_update_skeleton(ts_slot, length, geometry))
         self._topics = list(zip(channels, templates, strict=True))
 
-    def _setup_cosim(self, cosim_json: bytes) -> int:
+    def _setup_cosim(self, cosim_json: bytes) -> None:
         # the fields of /cosim/step are the first step's keys after "step" and "time"
-        keys = tuple(orjson.loads(cosim_json))[2:]
-        schema_id = self._schema(schemas.cosim_step_schema(keys))
+        self._cosim = CosimFormatter(cosim_json)
+        schema_id = self._schema(schemas.cosim_step_schema(self._cosim.keys))
         self._cosim_channel = self._channel("/cosim/step", schema_id)
-        return self._cosim_channel
+        self._formatter = BatchFormatter(self._topics, self._cosim_channel, self._n_numbers,
+                                         N_BOOLS)
 
     # -- per step --------------------------------------------------------------------------
 
     def write(self, step: int, time_ns: int, outputs: np.ndarray, contact: ContactResult,
-              cosim_json: bytes, track_position_m: float,
-              vector_parts: Sequence[np.ndarray] | None = None) -> None:
-        """Every topic of one step; `cosim_json` is the /cosim/step message, already encoded.
+              cosim: Mapping[str, Any], track_position_m: float) -> None:
+        """One step, in this process (the Recorder has checked it): collected, and written once
+        the in-process batch is full."""
+        self._pending.add(step, time_ns, outputs, contact, cosim, track_position_m)
+        if len(self._pending) >= self._batch_limit:
+            self._write_pending()
 
-        `vector_parts`: the outputs and VECTOR_ARRAYS flattened, in fewer, longer pieces when
-        the caller has them so (the ring's slots): a concatenation of 5 pieces instead of 15.
-        """
-        cosim_channel = self._cosim_channel
-        if cosim_channel is None:
+    def _write_pending(self) -> None:
+        if len(self._pending):
+            try:
+                self.write_batch(self._pending.batch())
+            finally:
+                self._pending.clear()
+
+    def write_batch(self, batch: StepBatch) -> None:
+        """Every topic of every step of `batch`, in order (split into batches of at most
+        MAX_BATCH steps, each a power of two, so the formatter's plans are few)."""
+        start, left = 0, len(batch)
+        while left:
+            size = min(MAX_BATCH, 1 << (left.bit_length() - 1))
+            self._write_rows(batch.rows(start, start + size) if size != len(batch) else batch)
+            start += size
+            left -= size
+
+    def _write_rows(self, batch: StepBatch) -> None:
+        n = len(batch)
+        if self._formatter is None:
+            if int(batch.cosim_mode[0]) == COSIM_NUMBERS:
+                raise ValueError("the first step's /cosim/step must come as JSON (it has the keys)")
             # registers a schema and channel before the sink sees any step: safe with the thread
-            cosim_channel = self._setup_cosim(cosim_json)
-        self.indices.step(outputs, contact)
-        self._frames.update(outputs, track_position_m)
-        parts = (outputs, *_vector_arrays(contact)) if vector_parts is None else vector_parts
-        # axis=None flattens each array: no per-array ravel()
-        np.concatenate((*parts, self._frames.values, self.indices.values), axis=None,
-                       out=self._vec)
-        tokens = number_tokens(self._vec)
-        tokens.append(_timestamp_token(time_ns))
-        tokens.extend([_TRUE if b else _FALSE for b in contact.in_contact.ravel().tolist()])
-
-        messages = [(cid, tpl.fill(tokens)) for cid, tpl in self._topics]
-        messages.append((cosim_channel, cosim_json))
-        self._sink.append(time_ns, step & 0xFFFFFFFF, messages)  # flushes every flush_every_s
+            self._setup_cosim(bytes(batch.cosim_bytes[0, :int(batch.cosim_mode[0])]))
+        assert self._formatter is not None and self._cosim is not None
+        raw = batch.raw
+        outputs = raw[:, :N_OUTPUTS]
+        numbers = self._numbers[:n]
+        numbers[:, :_GEN] = raw[:, :_GEN]  # the outputs and the per-wheel fields
+        numbers[:, _GEN:_IRR] = raw[:, _RAW_GEN]
+        numbers[:, _IRR:_TRANS] = raw[:, _RAW_IRR]
+        self._frames.update_batch(outputs, batch.position_m, numbers[:, _TRANS:_IDX])
+        self.indices.step_batch(outputs, raw[:, _RAW_NORMAL].reshape(n, 4, 2),
+                                raw[:, _RAW_LATERAL].reshape(n, 4, 2), raw[:, _RAW_GEN][:, 1::4],
+                                numbers[:, _IDX:])
+        records = self._formatter.format(numbers, batch.time_ns, batch.step & 0xFFFFFFFF,
+                                         raw[:, _RAW_IN_CONTACT] != 0.0, self._cosim.payloads(batch))
+        self._sink.append_records(records)  # flushes every flush_every_s
         if self._live is not None:
-            self._live.log(time_ns, messages)
-        self._message_count += len(messages)
-        self._steps += 1
+            for b, log_time in enumerate(records.log_times):
+                self._live.log(log_time, records.messages(b))
+        self._message_count += n * MESSAGES_PER_STEP
+        self._steps += n
 
     # -- end -------------------------------------------------------------------------------
 
@@ -306,19 +352,26 @@ class McapRun:
 
     @property
     def steps_handed_over(self) -> int:
-        return self._steps  # in-process, a step is written when it is handed over
+        return self._steps + len(self._pending)
 
     @property
     def message_count(self) -> int:
-        return self._message_count
+        return self._message_count + len(self._pending) * MESSAGES_PER_STEP
+
+    def indices_summary(self) -> dict[str, Any]:
+        """The index summary over every step handed over so far."""
+        self._write_pending()
+        return self.indices.summary()
 
     def flush(self) -> None:
         """Close the open chunk and hand everything written so far to the OS (no fsync)."""
+        self._write_pending()
         self._sink.flush()
 
     def finish(self, summary: Mapping[str, Any] | None) -> RunReport:
         """Index summary (and `summary`) as metadata, then Data End, summary section, footer."""
         try:
+            self._write_pending()
             self._sink.close()
             if self._live is not None:
                 self._live.close()
@@ -335,3 +388,39 @@ class McapRun:
         """Stop after a failure: close the file as it is (its completed chunks stay readable)."""
         with contextlib.suppress(OSError):
             self._file.close()
+
+
+class _PendingSteps:
+    """Steps handed over in this process, as a StepBatch of up to `capacity` rows."""
+
+    def __init__(self, capacity: int) -> None:
+        self._capacity = COSIM_CAPACITY  # the same limit for /cosim/step as in the ring
+        self._step = np.zeros(capacity, np.int64)
+        self._time = np.zeros(capacity, np.int64)
+        self._position = np.zeros(capacity)
+        self._raw = np.zeros((capacity, RAW_FLOATS))
+        self._mode = np.zeros(capacity, np.int64)
+        self._cosim_buffer = bytearray(capacity * COSIM_CAPACITY)
+        self._cosim = np.frombuffer(self._cosim_buffer, np.uint8).reshape(capacity, COSIM_CAPACITY)
+        self._encoder = CosimEncoder()
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def add(self, step: int, time_ns: int, outputs: np.ndarray, contact: ContactResult,
+            cosim: Mapping[str, Any], track_position_m: float) -> None:
+        i = self._n
+        copy_step(outputs, contact, self._raw[i])
+        self._mode[i] = self._encoder.encode_into(self._cosim_buffer, i * self._capacity,
+                                                  self._capacity, step, time_ns, cosim)
+        self._step[i], self._time[i], self._position[i] = step, time_ns, track_position_m
+        self._n = i + 1
+
+    def batch(self) -> StepBatch:
+        n = self._n
+        return StepBatch(self._step[:n], self._time[:n], self._position[:n], self._raw[:n],
+                         self._mode[:n], self._cosim[:n])
+
+    def clear(self) -> None:
+        self._n = 0

@@ -1,6 +1,6 @@
 """The stepping process's handle on its recorder process (orchestrator.recorder_process).
 
-`write` copies a step into the shared-memory ring and returns (~10 µs); the recorder process
+`write` copies a step into the shared-memory ring and returns (a few µs); the recorder process
 does the indices, the formatting, the compression and the file. Commands (flush, index summary,
 close) go through a pipe and wait for the answer. A failure of the recorder process (an
 exception, or its death) is raised by the next `write` (at once for an exception, flagged in the
@@ -100,10 +100,10 @@ class RecorderProcess:
     # -- per step --------------------------------------------------------------------------
 
     def write(self, step: int, time_ns: int, outputs: np.ndarray, contact: ContactResult,
-              cosim_json: bytes, track_position_m: float) -> None:
+              cosim: Mapping[str, Any], track_position_m: float) -> None:
         if self._error is not None or self._ring.failed:
             self._raise()
-        self._ring.put(step, time_ns, track_position_m, outputs, contact, cosim_json,
+        self._ring.put(step, time_ns, track_position_m, outputs, contact, cosim,
                        self._check_alive)
 
     def _check_alive(self) -> None:

@@ -73,7 +73,8 @@ class _Server:
                 return
 
     def _drain(self) -> int:
-        """Write every step published so far; returns how many."""
+        """Write every step published so far, BATCH_STEPS at a time (a batch never wraps the
+        ring); returns how many."""
         if self._error is not None:
             return 0
         ring, run = self._ring, self._run
@@ -81,11 +82,10 @@ class _Server:
         start = n = self._next
         try:
             while n < end:
-                step, time_ns, position, slot, cosim_json = ring.take(n)
-                run.write(step, time_ns, slot.outputs, slot.contact, cosim_json, position,
-                          slot.vector_parts)
-                ring.release(n)  # only now may the stepping side reuse the slot
-                n += 1
+                count = ring.contiguous(n, min(end - n, BATCH_STEPS))
+                run.write_batch(ring.batch(n, count))  # views into the slots
+                n += count
+                ring.release(n - 1)  # only now may the stepping side reuse the slots
         except BaseException:
             self._fail(traceback.format_exc())
         self._next = n

@@ -187,10 +187,9 @@ class Recorder:
                              f"got {sorted(cosim)}")
         if track_position_m is None:
             track_position_m = self.indices.speed_mps * time_ns * 1e-9
-        # the one message formatted here: a few numbers, and exact for any numeric type
-        cosim_json = orjson.dumps({"step": step, "time": time_ns * 1e-9, **cosim},
-                                  option=orjson.OPT_SERIALIZE_NUMPY)
-        self._engine.write(step, time_ns, outputs, contact, cosim_json, float(track_position_m))
+        # nothing is formatted here: the /cosim/step values go over as numbers (as JSON if they
+        # are not plain floats and ints; step_batch.CosimEncoder), with the raw step
+        self._engine.write(step, time_ns, outputs, contact, cosim, float(track_position_m))
         self._last_time_ns = time_ns
 
     # -- end -------------------------------------------------------------------------------
@@ -220,9 +219,9 @@ class Recorder:
 
     def indices_summary(self) -> dict[str, Any]:
         """The index summary (maxima and verdicts) over every step recorded so far."""
-        if isinstance(self._engine, RecorderProcess) and not self._closed:
+        if not self._closed:
             return self._engine.indices_summary()
-        return self.indices.summary()  # in-process, or the recorder's final state after close
+        return self.indices.summary()  # the recorder's final state after close
 
     def flush(self) -> None:
         """Close the open chunk and hand everything recorded so far to the OS (no fsync)."""

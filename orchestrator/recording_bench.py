@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from orchestrator.indices import IndexCalculator
-from track_service.result import ContactResult
+from track_service.result import BUFFER_SIZE, FIELD_SLICES, ContactResult
 
 STATIC_WHEEL_LOAD_N = 94_600.0
 
@@ -44,19 +44,23 @@ def synthetic_step(step: int, dt_s: float = 1e-3) -> tuple[np.ndarray, ContactRe
     q = STATIC_WHEEL_LOAD_N * (1.0 + 0.1 * np.sin(w))
     y = 5e3 * np.sin(w + 0.5)
     zeros44 = np.zeros((4, 4))
-    contact = ContactResult(
-        step=step, time_s=t, end_time_s=t + dt_s,
+    fields = dict(
         normal_force_N=q, longitudinal_force_N=2e3 * np.cos(w), lateral_force_N=y,
         spin_moment_Nm=10.0 * np.sin(w), creepage_longitudinal=1e-4 * np.cos(w),
         creepage_lateral=2e-4 * np.sin(w), creepage_spin_per_m=1e-3 * np.sin(w),
         semi_axis_a_m=np.full((4, 2), 6.1e-3), semi_axis_b_m=np.full((4, 2), 4.3e-3),
-        saturation=0.1 + 0.05 * np.sin(w), in_contact=np.ones((4, 2), dtype=bool),
+        saturation=0.1 + 0.05 * np.sin(w), in_contact=np.ones((4, 2)),
         generalized_force=np.column_stack((q.sum(axis=1), y.sum(axis=1), 1e3 * np.sin(w[:, 0]),
                                            5e2 * np.cos(w[:, 0]))),
         stiffness_jacobian=np.zeros((4, 4, 4)), damping_jacobian=np.zeros((4, 4, 4)),
         irregularity_m=1e-3 * np.sin(np.stack((w, w + 1.0), axis=-1)),
         rail_offset=zeros44, rail_rate=zeros44,
     )
+    # one buffer with every field a view of it, as the contact kernel and the wire decoder make
+    buffer = np.empty(BUFFER_SIZE)
+    for name, where in FIELD_SLICES.items():
+        buffer[where] = fields[name].reshape(-1)
+    contact = ContactResult.from_buffer(step, t, t + dt_s, buffer, np.ones((4, 2), dtype=bool))
     return outputs, contact
 
 

@@ -1,7 +1,7 @@
 """A shared-memory ring of communication steps from the stepping process to the recorder process.
 
 Why: formatting and compressing a step costs the stepping process ~350 µs (GIL contention
-included); copying its raw numbers into shared memory costs ~10 µs. One writer (the stepping
+included); copying its raw numbers into shared memory costs a few µs. One writer (the stepping
 process) and one reader (the recorder process), no locks: the writer fills a slot, then publishes
 it by advancing `written`; the reader takes it, then frees it by advancing `read`. A full ring
 makes the writer wait (counted), so nothing is ever dropped.
@@ -14,45 +14,39 @@ Memory: an anonymous memfd (a deleted temporary file where there is none), share
 descriptor to the child, so nothing is left in /dev/shm when either process is killed.
 
 Slot layout (little-endian; SLOT_BYTES each):
-    step int64, time_ns int64, cosim_len int64, track_position_m float64 | 75 FMU outputs float64 |
-    the ContactResult arrays in ARRAY_FIELDS order (float64; in_contact as 8 bools) | cosim JSON
+    step int64, time_ns int64, track_position_m float64, cosim_mode int64 |
+    the step's raw numbers (step_batch: 75 FMU outputs, the ContactResult buffer; 355 float64) |
+    /cosim/step: n values (float64 or int64) and n kind bytes when cosim_mode is -1, else JSON
+    text of cosim_mode bytes (step_batch.CosimEncoder)
+
+The reader sees the slots as numpy arrays with a stride of one slot (`RingReader.batch`): a batch
+of steps is handed to the engine without a copy.
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
 import mmap
 import os
 import struct
 import tempfile
 import time
-from collections.abc import Callable
-from operator import attrgetter
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import numpy as np
 
-from orchestrator.mcap_run import WHEEL_ARRAYS
-from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, ContactResult
+from orchestrator.step_batch import RAW_FLOATS, CosimEncoder, StepBatch, copy_step
+from track_service.result import ContactResult
 
-N_OUTPUTS = 75
 SLOT_BYTES = 4096
 HEADER_BYTES = 256
 _WRITTEN, _READ, _FAILED = 0, 8, 16  # int64 word indices: one 64-byte line each
 
-_HEAD = struct.Struct("<qqqd")  # step, time_ns, cosim_len, track_position_m
-_F64, _BOOL = np.dtype(np.float64), np.dtype(np.bool_)
-_FIELDS = tuple(ARRAY_FIELDS.items())
-_DTYPES = tuple(_BOOL if name in BOOL_FIELDS else _F64 for name, _ in _FIELDS)
-_contact_arrays = attrgetter(*ARRAY_FIELDS)
-OUTPUTS_OFFSET = _HEAD.size
-CONTACT_OFFSET = OUTPUTS_OFFSET + N_OUTPUTS * 8
-COSIM_OFFSET = CONTACT_OFFSET + sum(math.prod(shape) * d.itemsize
-                                    for (_, shape), d in zip(_FIELDS, _DTYPES, strict=True))
-# the outputs and the per-wheel fields are adjacent in a slot: one piece of the engine's vector
-if tuple(ARRAY_FIELDS)[:len(WHEEL_ARRAYS)] != WHEEL_ARRAYS:
-    raise ImportError("step_ring: ARRAY_FIELDS no longer starts with mcap_run.WHEEL_ARRAYS")
-_LEAD = N_OUTPUTS + sum(math.prod(ARRAY_FIELDS[name]) for name in WHEEL_ARRAYS)
+_HEAD = struct.Struct("<qqdq")  # step, time_ns, track_position_m, cosim_mode
+RAW_OFFSET = _HEAD.size
+COSIM_OFFSET = RAW_OFFSET + RAW_FLOATS * 8
+COSIM_CAPACITY = SLOT_BYTES - COSIM_OFFSET  # bytes of /cosim/step numbers or JSON per slot
 
 
 def ring_bytes(n_slots: int) -> int:
@@ -75,6 +69,13 @@ class _Ring:
         self._mm = mmap.mmap(fd, ring_bytes(n_slots))
         self._buf = memoryview(self._mm)
         self._hdr = self._buf[:HEADER_BYTES].cast("q")
+
+    def _slots(self, dtype: Any, offset: int, count: int = 0) -> np.ndarray:
+        """Field at `offset` of every slot: (n_slots,) or (n_slots, count), one slot apart."""
+        dtype = np.dtype(dtype)
+        shape = (self.n_slots, count) if count else (self.n_slots,)
+        strides = (SLOT_BYTES, dtype.itemsize) if count else (SLOT_BYTES,)
+        return np.ndarray(shape, dtype, self._buf, HEADER_BYTES + offset, strides)
 
     @property
     def written(self) -> int:
@@ -107,37 +108,33 @@ class RingWriter(_Ring):
         super().__init__(self.fd, n_slots)
         self.full_waits = 0  # times put() found the ring full and waited
         self.full_wait_s = 0.0  # total time it waited
+        self._raw = list(self._slots(np.float64, RAW_OFFSET, RAW_FLOATS))  # one view per slot
+        self._cosim = CosimEncoder()
 
     def close_fd(self) -> None:
         os.close(self.fd)
 
+    def close(self) -> None:
+        self._raw.clear()  # drop the numpy views first, so the mapping can close
+        super().close()
+
     def put(self, step: int, time_ns: int, track_position_m: float, outputs: np.ndarray,
-            contact: ContactResult, cosim_json: bytes, check: Callable[[], None]) -> None:
+            contact: ContactResult, cosim: Mapping[str, Any], check: Callable[[], None]) -> None:
         """Copy one step into the next slot and publish it; wait while the ring is full.
 
         `outputs` must be float64 of shape (75,). `check` is called while waiting and raises if
-        the reader is gone.
+        the reader is gone. Nothing is published if the step does not fit (an error is raised).
         """
-        arrays = _contact_arrays(contact)
-        try:
-            if tuple(a.dtype for a in arrays) != _DTYPES:
-                raise TypeError
-        except (AttributeError, TypeError):  # lists, float32, 0/1 floats: convert (slow path)
-            arrays = tuple(np.asarray(a, dtype=d) for a, d in zip(arrays, _DTYPES, strict=True))
-        # one join, one copy into shared memory (cheaper than per-array assignments)
-        data = b"".join((_HEAD.pack(step, time_ns, len(cosim_json), track_position_m),
-                         outputs.tobytes(), *[a.tobytes() for a in arrays], cosim_json))
-        if len(data) - len(cosim_json) != COSIM_OFFSET:
-            raise ValueError("a ContactResult array has the wrong size")
-        if len(data) > SLOT_BYTES:
-            raise ValueError(f"/cosim/step message of {len(cosim_json)} bytes: at most "
-                             f"{SLOT_BYTES - COSIM_OFFSET} fit a ring slot")
         hdr = self._hdr
         n = hdr[_WRITTEN]
         if n - hdr[_READ] >= self.n_slots:
             self._wait_for_space(n, check)
-        start = HEADER_BYTES + (n % self.n_slots) * SLOT_BYTES
-        self._buf[start:start + len(data)] = data
+        i = n % self.n_slots
+        start = HEADER_BYTES + i * SLOT_BYTES
+        copy_step(outputs, contact, self._raw[i])
+        mode = self._cosim.encode_into(self._buf, start + COSIM_OFFSET, COSIM_CAPACITY, step,
+                                       time_ns, cosim)
+        _HEAD.pack_into(self._buf, start, step, time_ns, track_position_m, mode)
         hdr[_WRITTEN] = n + 1  # publish: after the data
 
     def _wait_for_space(self, n: int, check: Callable[[], None]) -> None:
@@ -151,42 +148,33 @@ class RingWriter(_Ring):
             self.full_wait_s += time.perf_counter() - t0
 
 
-class Step:
-    """One slot as the reader sees it: views into shared memory, valid until `release`."""
-
-    __slots__ = ("contact", "outputs", "start", "vector_parts")
-
-    def __init__(self, buf: memoryview, start: int) -> None:
-        self.start = start
-        self.outputs = np.frombuffer(buf, _F64, N_OUTPUTS, start + OUTPUTS_OFFSET)
-        arrays = {}
-        offset = start + CONTACT_OFFSET
-        for (name, shape), dtype in zip(_FIELDS, _DTYPES, strict=True):
-            count = math.prod(shape)
-            arrays[name] = np.frombuffer(buf, dtype, count, offset).reshape(shape)
-            offset += count * dtype.itemsize
-        self.contact = ContactResult(step=0, time_s=0.0, end_time_s=0.0, **arrays)
-        # mcap_run's step vector in 3 pieces: outputs + per-wheel fields, generalized, irregularity
-        self.vector_parts = (np.frombuffer(buf, _F64, _LEAD, start + OUTPUTS_OFFSET),
-                             arrays["generalized_force"].reshape(-1),
-                             arrays["irregularity_m"].reshape(-1))
-
-
 class RingReader(_Ring):
-    """The recorder side: `take(n)` gives step n's slot, `release(n)` frees it."""
+    """The recorder side: `batch(n, count)` gives steps n … n+count-1 as views, `release(n)` frees
+    every step up to n."""
 
     def __init__(self, fd: int, n_slots: int) -> None:
         super().__init__(fd, n_slots)
         os.close(fd)  # the mapping keeps the memory
-        # one set of views per slot, made once: taking a step builds no arrays
-        self._steps = [Step(self._buf, HEADER_BYTES + i * SLOT_BYTES) for i in range(n_slots)]
+        # every field of every slot as one strided array, made once: a batch builds no copies
+        self._step = self._slots(np.int64, 0)
+        self._time = self._slots(np.int64, 8)
+        self._position = self._slots(np.float64, 16)
+        self._mode = self._slots(np.int64, 24)
+        self._raw = self._slots(np.float64, RAW_OFFSET, RAW_FLOATS)
+        self._cosim = self._slots(np.uint8, COSIM_OFFSET, COSIM_CAPACITY)
 
-    def take(self, n: int) -> tuple[int, int, float, Step, bytes]:
-        """step, time_ns, track_position_m, the slot's views, and a copy of the cosim JSON."""
-        slot = self._steps[n % self.n_slots]
-        step, time_ns, cosim_len, position = _HEAD.unpack_from(self._buf, slot.start)
-        begin = slot.start + COSIM_OFFSET
-        return step, time_ns, position, slot, bytes(self._buf[begin:begin + cosim_len])
+    def contiguous(self, n: int, count: int) -> int:
+        """How many of the `count` steps from n lie in consecutive slots (a batch never wraps)."""
+        return min(count, self.n_slots - n % self.n_slots)
+
+    def batch(self, n: int, count: int) -> StepBatch:
+        """Steps n … n+count-1 (consecutive slots: see `contiguous`), views valid until released."""
+        i = n % self.n_slots
+        if i + count > self.n_slots:
+            raise ValueError("a batch of the ring must not wrap")
+        rows = slice(i, i + count)
+        return StepBatch(self._step[rows], self._time[rows], self._position[rows],
+                         self._raw[rows], self._mode[rows], self._cosim[rows])
 
     def release(self, n: int) -> None:
         self._hdr[_READ] = n + 1
@@ -195,5 +183,6 @@ class RingReader(_Ring):
         self._hdr[_FAILED] = 1
 
     def close(self) -> None:
-        self._steps.clear()  # drop the numpy views first, so the mapping can close
+        for name in ("_step", "_time", "_position", "_mode", "_raw", "_cosim"):
+            delattr(self, name)  # drop the numpy views first, so the mapping can close
         super().close()

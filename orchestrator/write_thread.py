@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from mcap.writer import Writer
 
 from orchestrator.mcap_batch import StepAppender
+from orchestrator.mcap_format import Records
 
 Messages = Sequence[tuple[int, bytes]]
 Batch = list[tuple[int, int, Messages]]
@@ -31,11 +32,21 @@ class SyncSink:
         self._flush_every_ns = flush_every_ns
         self._next_flush_ns = 0
 
+    def flush_due(self, log_time: int) -> bool:
+        """Whether the step at `log_time` ends a flush interval (the next one starts there)."""
+        if log_time < self._next_flush_ns:
+            return False
+        self._next_flush_ns = log_time + self._flush_every_ns
+        return True
+
     def append(self, log_time: int, sequence: int, messages: Messages) -> None:
         self._appender.append(log_time, sequence, messages)
-        if log_time >= self._next_flush_ns:
+        if self.flush_due(log_time):
             self._writer.flush()
-            self._next_flush_ns = log_time + self._flush_every_ns
+
+    def append_records(self, records: Records) -> None:
+        """Many steps, flushed after the same steps as `append` one by one would."""
+        self._appender.append_records(records, self.flush_due)
 
     def flush(self) -> None:
         self._writer.flush()
@@ -58,7 +69,8 @@ class ThreadSink:
         self._sync = SyncSink(writer, appender, flush_every_ns)
         self._batch_steps = batch_steps
         self._batch: Batch = []
-        self._queue: queue.Queue[Batch | threading.Event | None] = queue.Queue(maxsize=max_batches)
+        self._queue: queue.Queue[Batch | Records | threading.Event | None] = queue.Queue(
+            maxsize=max_batches)
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="railcosim-mcap-writer", daemon=True)
         self._thread.start()
@@ -68,6 +80,13 @@ class ThreadSink:
         if len(self._batch) >= self._batch_steps:
             self._put(self._batch)
             self._batch = []
+
+    def append_records(self, records: Records) -> None:
+        """Many steps at once (one item of the queue)."""
+        if self._batch:
+            self._put(self._batch)
+            self._batch = []
+        self._put(records.detached())  # the formatter's buffer is reused by its next batch
 
     def flush(self) -> None:
         """Wait until everything appended so far is flushed to the file."""
@@ -90,7 +109,7 @@ class ThreadSink:
             self._thread.join()
         self._check()
 
-    def _put(self, item: Batch | threading.Event | None) -> None:
+    def _put(self, item: Batch | Records | threading.Event | None) -> None:
         while True:
             self._check()
             try:
@@ -112,6 +131,9 @@ class ThreadSink:
                 if isinstance(item, threading.Event):
                     self._sync.flush()
                     item.set()
+                    continue
+                if isinstance(item, Records):
+                    self._sync.append_records(item)
                     continue
                 for log_time, sequence, messages in item:
                     self._sync.append(log_time, sequence, messages)
