@@ -73,14 +73,17 @@ def wheelset_positions_m(parameters: dict[str, float]) -> list[float]:
 def versions(fmu_path: Path) -> dict[str, str]:
     import fmpy
     import mcap
-    import scipy
 
     from vehicle_fmu.build import source_hash
 
     out = {"railcosim": package_version(), "python": platform.python_version(),
-           "platform": platform.platform(), "numpy": np.__version__, "scipy": scipy.__version__,
+           "platform": platform.platform(), "numpy": np.__version__,
            "fmpy": fmpy.__version__, "mcap": getattr(mcap, "__version__", "unknown"),
            "vehicle_fmu": str(fmu_path), "vehicle_fmu_source_sha256": source_hash(3)}
+    # SciPy computes only in the monolithic reference: named when this run used it (importing
+    # it for its version string cost ~0.1 s of every run's start-up)
+    if "scipy" in sys.modules:
+        out["scipy"] = sys.modules["scipy"].__version__
     with contextlib.suppress(Exception):
         import zenoh
 
