@@ -78,7 +78,7 @@ if tuple(ARRAY_FIELDS)[:len(WHEEL_ARRAYS)] != WHEEL_ARRAYS:
 _RAW_GEN, _RAW_IRR = raw_slice("generalized_force"), raw_slice("irregularity_m")
 _RAW_NORMAL, _RAW_LATERAL = raw_slice("normal_force_N"), raw_slice("lateral_force_N")
 _RAW_IN_CONTACT = raw_slice("in_contact")
-MAX_BATCH = 64  # steps formatted at once (larger batches are split in powers of two)
+MAX_BATCH = 128  # steps formatted at once (larger batches are split)
 IN_PROCESS_BATCH = 32  # steps the writer-thread mode collects before formatting them
 
 
@@ -246,7 +246,6 @@ class McapRun:
         ts_slot = n_numbers
         bool_base = n_numbers + 1
         self._n_numbers = n_numbers
-        self._numbers = np.empty((MAX_BATCH, n_numbers))  # the batch's numbers, one row a step
 
         body_id = self._schema(schemas.vehicle_body_schema())
         wheelset_id = self._schema(schemas.vehicle_wheelset_schema())
@@ -287,8 +286,11 @@ class McapRun:
         self._cosim = CosimFormatter(cosim_json)
         schema_id = self._schema(schemas.cosim_step_schema(self._cosim.keys))
         self._cosim_channel = self._channel("/cosim/step", schema_id)
+        # the numbers of a step, then its time and /cosim/step values (formatted with them)
+        n_columns = self._n_numbers + 1 + len(self._cosim.keys)
+        self._numbers = np.empty((MAX_BATCH, n_columns))
         self._formatter = BatchFormatter(self._topics, self._cosim_channel, self._n_numbers,
-                                         N_BOOLS)
+                                         N_BOOLS, self._cosim.template, n_columns)
 
     # -- per step --------------------------------------------------------------------------
 
@@ -308,11 +310,15 @@ class McapRun:
                 self._pending.clear()
 
     def write_batch(self, batch: StepBatch) -> None:
-        """Every topic of every step of `batch`, in order (split into batches of at most
-        MAX_BATCH steps, each a power of two, so the formatter's plans are few)."""
+        """Every topic of every step of `batch`, in order: in parts of at most MAX_BATCH steps,
+        as equal as can be; for the Python formatter each a power of two (it makes a plan per
+        batch size, recording_kernels.c needs none)."""
         start, left = 0, len(batch)
         while left:
-            size = min(MAX_BATCH, 1 << (left.bit_length() - 1))
+            if self._formatter is None or self._formatter.native:
+                size = -(-left // -(-left // MAX_BATCH))  # ceil(left / parts)
+            else:
+                size = min(MAX_BATCH, 1 << (left.bit_length() - 1))
             self._write_rows(batch.rows(start, start + size) if size != len(batch) else batch)
             start += size
             left -= size
@@ -333,10 +339,13 @@ class McapRun:
         numbers[:, _IRR:_TRANS] = raw[:, _RAW_IRR]
         self._frames.update_batch(outputs, batch.position_m, numbers[:, _TRANS:_IDX])
         self.indices.step_batch(outputs, raw[:, _RAW_NORMAL].reshape(n, 4, 2),
-                                raw[:, _RAW_LATERAL].reshape(n, 4, 2), raw[:, _RAW_GEN][:, 1::4],
-                                numbers[:, _IDX:])
+                                raw[:, _RAW_LATERAL].reshape(n, 4, 2),
+                                raw[:, _RAW_GEN].reshape(n, 4, 4),
+                                numbers[:, _IDX:self._n_numbers])
+        numbers[:, self._n_numbers] = batch.time_ns * 1e-9  # /cosim/step's time and values
+        numbers[:, self._n_numbers + 1:] = self._cosim.values(batch)
         records = self._formatter.format(numbers, batch.time_ns, batch.step & 0xFFFFFFFF,
-                                         raw[:, _RAW_IN_CONTACT] != 0.0, self._cosim.payloads(batch))
+                                         raw[:, _RAW_IN_CONTACT] != 0.0, self._cosim.rows(batch))
         self._sink.append_records(records)  # flushes every flush_every_s
         if self._live is not None:
             for b, log_time in enumerate(records.log_times):

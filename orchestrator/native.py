@@ -1,25 +1,50 @@
-"""The recording's one native helper (recfill.c), compiled on first use and loaded with ctypes.
+"""The recording's native kernels (recording_kernels.c), compiled on first use, loaded with ctypes.
 
-Built like the vehicle FMU: with the C compiler of the machine (`$CC`, else `cc`), cached by a
-hash of the source under the railcosim cache directory (RAILCOSIM_CACHE, else
-$XDG_CACHE_HOME/railcosim or ~/.cache/railcosim, as vehicle_fmu.build), so a machine compiles it
-once (~0.1 s). Whatever goes wrong (no compiler, a failed build, not POSIX, RAILCOSIM_NATIVE=0)
-the recording uses the Python formatter instead, which writes the same bytes; `status()` says
-which one runs and why.
+Each is the exact counterpart of a Python function that stays as the fallback: the record fill
+of mcap_format, the batch frames and indices, and a CRC-32 by carry-less multiplication for the
+mcap Writer (`use_fast_crc`). Built like the vehicle FMU: with the C compiler of the machine
+(`$CC`, else `cc`), cached by a hash of the source and flags under the railcosim cache directory
+(RAILCOSIM_CACHE, else $XDG_CACHE_HOME/railcosim or ~/.cache/railcosim, as vehicle_fmu.build), so
+a machine compiles it once (~0.3 s). Whatever goes wrong (no compiler, a failed build, not POSIX,
+RAILCOSIM_NATIVE=0) the recording runs the Python code instead, which gives the same bytes;
+`status()` says which one runs and why.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import os
 import subprocess
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-SOURCE = Path(__file__).with_name("recfill.c")
-_FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror")
+import numpy as np
+
+SOURCE = Path(__file__).with_name("recording_kernels.c")
+# -ffp-contract=off: no fused multiply-adds, every operation rounded as numpy and Python round it
+_FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-ffp-contract=off", "-Wall", "-Wextra",
+          "-Werror")
+_I64, _PTR, _F64 = ctypes.c_int64, ctypes.c_void_p, ctypes.c_double
+_SIGNATURES: dict[str, tuple[Any, list[Any]]] = {
+    "railcosim_fill_records": (_I64, [
+        ctypes.c_char_p, _I64, _I64,            # text, text_len, n_numbers
+        _PTR, _I64, ctypes.c_char_p, _PTR, _PTR,  # ops, n_ops, pool, const_off, const_len
+        _PTR, _I64,                             # flags, n_flags
+        ctypes.c_char_p, _PTR,                  # whole, whole_off
+        _PTR, _PTR, _PTR, _PTR, _I64, _I64,     # modes, steps, ivals, kinds, n_values, value_base
+        _PTR, _I64,                             # channels, n_msgs
+        _PTR, _PTR, _I64,                       # log_times, sequences, n_steps
+        _PTR, _PTR, _I64, _PTR, _PTR]),         # tok, out, out_cap, rec_off, rec_len
+    "railcosim_frames": (None, [_PTR, _I64, _PTR, _I64, _PTR, _PTR, _F64, _PTR, _I64]),
+    "railcosim_indices": (None, [_PTR, _I64, _PTR, _I64, _PTR, _I64, _PTR, _I64, _I64,
+                                 *[_PTR] * 16, _I64]),
+    "railcosim_crc32": (ctypes.c_uint32, [ctypes.c_uint32, ctypes.c_char_p, ctypes.c_size_t]),
+    "railcosim_crc32_fast": (ctypes.c_int, []),
+}
 _state: dict[str, Any] = {}
 
 
@@ -33,7 +58,7 @@ def cache_dir() -> Path:
 
 def library_path() -> Path:
     digest = hashlib.sha256(SOURCE.read_bytes() + " ".join(_FLAGS).encode()).hexdigest()
-    return cache_dir() / "native" / digest[:16] / "librecfill.so"
+    return cache_dir() / "native" / digest[:16] / "librecording_kernels.so"
 
 
 def _build(path: Path) -> None:
@@ -41,7 +66,7 @@ def _build(path: Path) -> None:
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=path.parent)
     os.close(fd)
     try:
-        proc = subprocess.run([os.environ.get("CC", "cc"), *_FLAGS, "-o", tmp, str(SOURCE)],
+        proc = subprocess.run([os.environ.get("CC", "cc"), *_FLAGS, "-o", tmp, str(SOURCE), "-lm"],
                               capture_output=True, text=True, timeout=120)
         if proc.returncode != 0:
             raise OSError(f"compiling {SOURCE.name} failed:\n{proc.stderr.strip()}")
@@ -59,30 +84,101 @@ def _load() -> Any:
     path = library_path()
     if not path.exists():
         _build(path)
-    fn = ctypes.CDLL(str(path)).railcosim_fill_records
-    i64, ptr = ctypes.c_int64, ctypes.c_void_p
-    fn.restype = i64
-    fn.argtypes = [ctypes.c_char_p, i64, i64,            # text, text_len, n_numbers
-                   ptr, i64, ctypes.c_char_p, ptr, ptr,  # ops, n_ops, pool, const_off, const_len
-                   ptr, i64,                             # flags, n_flags
-                   ctypes.c_char_p, ptr,                 # whole, whole_off
-                   ptr, i64,                             # channels, n_msgs
-                   ptr, ptr, i64,                        # log_times, sequences, n_steps
-                   ptr, ptr, i64, ptr, ptr]              # tok, out, out_cap, rec_off, rec_len
-    return fn
+    lib = ctypes.CDLL(str(path))
+    for name, (restype, argtypes) in _SIGNATURES.items():
+        fn = getattr(lib, name)
+        fn.restype, fn.argtypes = restype, argtypes
+    return lib
+
+
+def library() -> Any:
+    """The loaded library (functions as in _SIGNATURES), or None (`status()` says why)."""
+    if "lib" not in _state:
+        try:
+            _state["lib"], _state["status"] = _load(), "native"
+        except (OSError, subprocess.SubprocessError, AttributeError) as exc:
+            _state["lib"], _state["status"] = None, f"python ({exc})"
+    return _state["lib"]
+
+
+def function(name: str) -> Any:
+    """One kernel of recording_kernels.c, or None."""
+    lib = library()
+    return None if lib is None else getattr(lib, name)
 
 
 def fill_records() -> Any:
-    """The C function (see recfill.c), or None where it cannot be had (`status()` says why)."""
-    if "fn" not in _state:
-        try:
-            _state["fn"], _state["status"] = _load(), "native"
-        except (OSError, subprocess.SubprocessError, AttributeError) as exc:
-            _state["fn"], _state["status"] = None, f"python ({exc})"
-    return _state["fn"]
+    """The record fill (see recording_kernels.c), or None."""
+    return function("railcosim_fill_records")
 
 
 def status() -> str:
     """'native', or 'python (the reason)'."""
-    fill_records()
+    library()
     return str(_state["status"])
+
+
+def pointer(a: Any) -> int:
+    """The address of a numpy array's data (for the kernels' pointer arguments)."""
+    return int(a.__array_interface__["data"][0])
+
+
+_F64_DTYPE = np.dtype(np.float64)
+_INNER: dict[tuple[int, ...], tuple[int, ...]] = {}
+
+
+def rows(a: Any, row: tuple[int, ...]) -> int | None:
+    """The row stride (in float64) of a float64 array whose rows are C-contiguous arrays of
+    shape `row`, else None (the kernel cannot take it as it is)."""
+    inner = _INNER.get(row)
+    if inner is None:
+        inner = _INNER[row] = tuple(8 * int(np.prod(row[i + 1:], dtype=np.int64))
+                                    for i in range(len(row)))
+    strides = a.strides
+    if a.dtype != _F64_DTYPE or a.shape[1:] != row or strides[1:] != inner or strides[0] % 8:
+        return None
+    return strides[0] // 8
+
+
+@contextlib.contextmanager
+def python_only() -> Iterator[None]:
+    """Run the Python fallbacks inside the block (tests compare them with the kernels)."""
+    saved = dict(_state)
+    _state.update(lib=None, status="python (python_only)")
+    try:
+        yield
+    finally:
+        _state.clear()
+        _state.update(saved)
+
+
+class _FastCrc:
+    """Stands in for the `zlib` module inside mcap.writer, which only calls zlib.crc32."""
+
+    def __init__(self, crc32: Any) -> None:
+        self._crc32 = crc32
+
+    def crc32(self, data: Any, value: int = 0) -> int:
+        if type(data) is not bytes:  # mcap.writer passes bytes; anything else is copied once
+            data = bytes(data)
+        return int(self._crc32(value & 0xFFFFFFFF, data, len(data)))
+
+
+def fast_crc() -> _FastCrc | None:
+    """recording_kernels.c's CRC-32 with zlib.crc32's interface, where this CPU has PCLMULQDQ
+    (else None: zlib's is faster than a table)."""
+    lib = library()
+    if lib is None or not lib.railcosim_crc32_fast():
+        return None
+    return _FastCrc(lib.railcosim_crc32)
+
+
+def use_fast_crc() -> bool:
+    """Make every mcap Writer of this process compute its CRCs with `fast_crc` (the same values
+    as zlib.crc32) where it can; the recorder process calls it. Returns whether it did."""
+    import mcap.writer
+
+    crc = fast_crc()
+    if crc is not None:
+        mcap.writer.zlib = crc  # type: ignore[attr-defined]
+    return crc is not None

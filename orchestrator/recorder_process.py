@@ -29,11 +29,12 @@ import traceback
 from multiprocessing.connection import Connection
 from typing import Any
 
-from orchestrator.mcap_run import McapRun, peak_rss_mb, use_zstd_level
+from orchestrator.mcap_run import MAX_BATCH, McapRun, peak_rss_mb, use_zstd_level
+from orchestrator.native import use_fast_crc
 from orchestrator.step_ring import RingReader
 
 IDLE_S = 0.01  # between looks at the ring when there is not a batch yet
-BATCH_STEPS = 64  # of the ring's 256 slots: room for the stepping side while we drain
+BATCH_STEPS = 64  # drain once this many are waiting (of the ring's 256 slots: room to go on)
 MAX_WAKEUPS = 5  # a smaller batch is taken after 50 ms (slow runs reach the file in time)
 ZSTD_LEVEL = 1  # faster than mcap's default 3 and smaller on these chunks (mcap_run)
 ABORTED = "the stepping process ended, or dropped its Recorder, without Recorder.close()"
@@ -73,8 +74,8 @@ class _Server:
                 return
 
     def _drain(self) -> int:
-        """Write every step published so far, BATCH_STEPS at a time (a batch never wraps the
-        ring); returns how many."""
+        """Write every step published so far, up to MAX_BATCH at a time (a batch never wraps
+        the ring); returns how many."""
         if self._error is not None:
             return 0
         ring, run = self._ring, self._run
@@ -82,7 +83,7 @@ class _Server:
         start = n = self._next
         try:
             while n < end:
-                count = ring.contiguous(n, min(end - n, BATCH_STEPS))
+                count = ring.contiguous(n, min(end - n, MAX_BATCH))
                 run.write_batch(ring.batch(n, count))  # views into the slots
                 n += count
                 ring.release(n - 1)  # only now may the stepping side reuse the slots
@@ -151,6 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     reply = Connection(reply_fd, readable=False)
     parent_pid = os.getppid()
     use_zstd_level(ZSTD_LEVEL)
+    use_fast_crc()  # the chunk CRCs by PCLMULQDQ where the CPU has it (zlib's values)
     try:
         _, config = ctrl.recv()
         ring = RingReader(ring_fd, n_slots)

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from orchestrator import native
 from orchestrator.jsontemplate import Slot
 
 FRAME_NAMES: tuple[str, ...] = ("carbody", "bogie1", "bogie2",
@@ -126,15 +127,27 @@ class VehicleFrames:
                      out: np.ndarray) -> None:
         """`update` for B steps at once: `vehicle_outputs` (B, 75), `track_position_m` (B,);
         `out` (B, 49) receives each step's `values`. The same operations as `update`, elementwise
-        (cos and sin from `math`, so the bits are those of `update` on any platform)."""
+        (cos and sin from libm, as `math`'s, so the bits are those of `update`), in
+        recording_kernels.c where it is built, else in numpy."""
         n_rows = len(vehicle_outputs)
         s = self._scale
+        kernel = native.function("railcosim_frames")
+        if kernel is not None:
+            stride, out_stride = native.rows(vehicle_outputs, (75,)), native.rows(out, (49,))
+            if stride is not None and out_stride is not None:
+                position = np.ascontiguousarray(track_position_m, np.float64)
+                kernel(native.pointer(vehicle_outputs), stride, native.pointer(position), n_rows,
+                       native.pointer(self._x0_array), native.pointer(self._z0_array), s,
+                       native.pointer(out), out_stride)
+                return
         u = vehicle_outputs[:, :N_DOF_USED]
         out[:, 0:7] = track_position_m[:, None] + self._x0_array
         out[:, 7:10] = 0.0
         np.multiply(s, u[:, _Y_IDX], out=out[:, 10:14])
         out[:, 14:21] = self._z0_array + s * u[:, _Z_IDX]
-        half = ((0.5 * s) * u[:, _ANGLE_IDX]).ravel().tolist()  # (B, 14): body roll/pitch, ws roll/yaw
+        half = (0.5 * s) * u[:, _ANGLE_IDX]  # (B, 2, 7): roll, then pitch (bodies) or yaw
+        # math.cos(±inf) raises where C's cos gives NaN: a diverged run is recorded as null
+        half = np.where(np.isinf(half), np.nan, half).ravel().tolist()
         cos = np.fromiter(map(math.cos, half), float, len(half)).reshape(n_rows, 2, 7)
         sin = np.fromiter(map(math.sin, half), float, len(half)).reshape(n_rows, 2, 7)
         c1, c2, s1, s2 = cos[:, 0], cos[:, 1], sin[:, 0], sin[:, 1]  # angle 1: roll; 2: pitch | yaw

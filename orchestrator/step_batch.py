@@ -113,18 +113,52 @@ class CosimFormatter:
     def __init__(self, first_json: bytes) -> None:
         self.keys: tuple[str, ...] = tuple(orjson.loads(first_json))[2:]
         n = len(self.keys)
-        self._template = JsonTemplate({"step": Slot(0), "time": Slot(1),
-                                       **{k: Slot(2 + i) for i, k in enumerate(self.keys)}})
-        self._width = 2 + n
+        self.template = JsonTemplate({"step": Slot(0), "time": Slot(1),
+                                      **{k: Slot(2 + i) for i, k in enumerate(self.keys)}})
+        self._n = n
 
-    def payloads(self, batch: StepBatch) -> list[bytes]:
-        n_steps, n = len(batch.step), len(self.keys)
-        modes = batch.cosim_mode.tolist()
-        fast = [b for b, mode in enumerate(modes) if mode == COSIM_NUMBERS]
-        out: list[bytes] = [b""] * n_steps
-        for b, mode in enumerate(modes):
-            if mode != COSIM_NUMBERS:
-                out[b] = bytes(batch.cosim_bytes[b, :mode])
+    def rows(self, batch: StepBatch) -> CosimRows:
+        return CosimRows(self, batch)
+
+    def values(self, batch: StepBatch) -> np.ndarray:
+        """(B, n) float64: the values of the steps that came as numbers (ints: their bits)."""
+        n = self._n
+        if 9 * n > batch.cosim_bytes.shape[1]:  # never numbers: every step came as text
+            return np.zeros((len(batch), n))
+        return np.ascontiguousarray(batch.cosim_bytes[:, :8 * n]).view(np.float64)
+
+
+class CosimRows:
+    """The /cosim/step messages of the steps of one batch: whole (`payloads`, for the Python
+    formatter) or as the kernel's arrays (`arrays`)."""
+
+    def __init__(self, formatter: CosimFormatter, batch: StepBatch) -> None:
+        self._formatter, self._batch = formatter, batch
+
+    def _texts(self) -> list[bytes]:
+        batch = self._batch
+        return [b"" if mode == COSIM_NUMBERS else bytes(batch.cosim_bytes[b, :mode])
+                for b, mode in enumerate(batch.cosim_mode.tolist())]
+
+    def arrays(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[bytes]]:
+        """modes (B,), steps (B,), the values as int64 (B, n) and their kinds (B, n), all
+        C-contiguous, and the JSON texts (b"" for the steps that came as numbers)."""
+        batch = self._batch
+        modes = np.ascontiguousarray(batch.cosim_mode, np.int64)
+        steps = np.ascontiguousarray(batch.step, np.int64)
+        texts = self._texts() if (modes != COSIM_NUMBERS).any() else []
+        if 9 * n > batch.cosim_bytes.shape[1]:
+            return modes, steps, np.zeros((len(batch), n), np.int64), np.zeros((len(batch), n),
+                                                                              np.uint8), texts
+        rows = batch.cosim_bytes
+        ints = np.ascontiguousarray(rows[:, :8 * n]).view(np.int64)
+        return modes, steps, ints, np.ascontiguousarray(rows[:, 8 * n:9 * n]), texts
+
+    def payloads(self) -> list[bytes]:
+        """Every step's /cosim/step message."""
+        batch, n = self._batch, self._formatter._n
+        out = self._texts()
+        fast = [b for b, mode in enumerate(batch.cosim_mode.tolist()) if mode == COSIM_NUMBERS]
         if not fast:
             return out
         rows = batch.cosim_bytes[fast]
@@ -138,7 +172,7 @@ class CosimFormatter:
                 ints = _tokens(words.view(np.int64))
                 flat = kinds.reshape(-1).tolist()
                 floats = [i if k else f for f, i, k in zip(floats, ints, flat, strict=True)]
-        fill = self._template.fill
+        fill = self._formatter.template.fill
         for j, b in enumerate(fast):
             tokens = [steps[j], times[j]]
             if n:

@@ -1,13 +1,14 @@
 """The batched recording engine gives exactly what the step-by-step definitions give.
 
 Batches of steps (the recorder process takes up to 64 at once) go through IndexCalculator.step_batch,
-VehicleFrames.update_batch, one orjson call and one fill (mcap_format, in C where it can be built);
-every test here compares bits or bytes with the step-by-step code or with orjson on the dict.
+VehicleFrames.update_batch, one orjson call and one fill (mcap_format), each in C where
+recording_kernels.c is built (orchestrator.native) and in Python else; every test here compares
+bits or bytes with the step-by-step code or with orjson on the dict, for both.
 """
 
 from __future__ import annotations
 
-import copy
+import contextlib
 from pathlib import Path
 from typing import Any
 
@@ -57,10 +58,19 @@ CALCULATORS = {
 }
 
 
+def kernels(use: str) -> Any:
+    if use == "python":
+        return native.python_only()
+    if native.library() is None:
+        pytest.skip(native.status())
+    return contextlib.nullcontext()
+
+
 @pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # inf - inf in the means
+@pytest.mark.parametrize("use", ["native", "python"])
 @pytest.mark.parametrize("name", CALCULATORS)
 @pytest.mark.parametrize("batch", [1, 5, 64, 130])
-def test_index_batches_are_bit_for_bit_the_steps(name: str, batch: int) -> None:
+def test_index_batches_are_bit_for_bit_the_steps(name: str, batch: int, use: str) -> None:
     data = steps(400, unloaded_first=7)
     one, many = CALCULATORS[name](), CALCULATORS[name]()
     expected = []
@@ -68,14 +78,15 @@ def test_index_batches_are_bit_for_bit_the_steps(name: str, batch: int) -> None:
         one.step(outputs, contact)
         expected.append(one.values.copy())
     got = []
-    for start in range(0, len(data), batch):
-        part = data[start:start + batch]
-        out = np.empty((len(part), len(many.values)))
-        many.step_batch(np.array([o for o, _ in part]),
-                        np.array([c.normal_force_N for _, c in part]),
-                        np.array([c.lateral_force_N for _, c in part]),
-                        np.array([c.generalized_force[:, 1] for _, c in part]), out)
-        got.extend(out)
+    with kernels(use):
+        for start in range(0, len(data), batch):
+            part = data[start:start + batch]
+            out = np.empty((len(part), len(many.values)))
+            many.step_batch(np.array([o for o, _ in part]),
+                            np.array([c.normal_force_N for _, c in part]),
+                            np.array([c.lateral_force_N for _, c in part]),
+                            np.array([c.generalized_force for _, c in part]), out)
+            got.extend(out)
     np.testing.assert_array_equal(bits(got), bits(expected))
     np.testing.assert_array_equal(bits(many.values), bits(one.values))
     assert many.summary() == one.summary()
@@ -86,14 +97,17 @@ def test_index_batches_are_bit_for_bit_the_steps(name: str, batch: int) -> None:
     np.testing.assert_array_equal(bits(many.values), bits(one.values))
 
 
+@pytest.mark.parametrize("use", ["native", "python"])
 @pytest.mark.parametrize("scale", [1.0, 40.0])
-def test_frame_batches_are_bit_for_bit_the_steps(scale: float) -> None:
+def test_frame_batches_are_bit_for_bit_the_steps(scale: float, use: str) -> None:
     data = steps(100)
     frames = VehicleFrames((8.8, 6.2, -6.2, -8.8), motion_scale=scale)
-    outputs = np.array([o for o, _ in data]) * 300.0  # large angles too
+    rng = np.random.default_rng(5)
+    outputs = np.array([o for o, _ in data]) * 10.0 ** rng.integers(-3, 6, (100, 75))  # large too
     positions = np.arange(100) * 0.2 + 1e-3
     out = np.empty((100, 49))
-    frames.update_batch(outputs, positions, out)
+    with kernels(use):
+        frames.update_batch(outputs, positions, out)
     expected = []
     for o, x in zip(outputs, positions, strict=True):
         frames.update(o, float(x))
@@ -132,30 +146,49 @@ def test_cosim_messages_are_what_orjson_makes_of_the_dict(tmp_path: Path) -> Non
         assert got == expected
 
 
-@pytest.mark.skipif(native.fill_records() is None, reason=native.status())
-def test_native_and_python_formatters_make_the_same_records(tmp_path: Path) -> None:
-    rec = Recorder(tmp_path / "n.mcap", scenario={}, modal={}, versions={}, background=False,
-                   index_calculator=IndexCalculator(DT, 20.0))
-    outputs, contact = synthetic_step(0, DT)
-    rec.record_step(0, 0, outputs, contact, {"x_us": 1.0})
-    formatter = rec._engine._formatter
-    assert isinstance(formatter, BatchFormatter) and formatter.native
-    python = copy.copy(formatter)
-    python._fill = None
+def record_odd_run(path: Path, **kwargs: Any) -> None:
+    """Steps whose numbers and /cosim/step values take every path of the formatters."""
     rng = np.random.default_rng(7)
-    for n_steps in (1, 3, 64):
-        numbers = rng.standard_normal((n_steps, formatter._n_numbers)) * 10.0 ** rng.integers(
-            -300, 300, (n_steps, formatter._n_numbers))
-        numbers[0, :5] = (np.nan, np.inf, -0.0, 0.0, 5e-324)
-        times = np.arange(n_steps, dtype=np.int64) * 1_234_567_891 + 10**18
-        seqs = np.arange(n_steps, dtype=np.int64) + 2**32 - 2
-        bools = rng.random((n_steps, 8)) < 0.5
-        whole = [b'{"step":%d}' % k * (k + 1) for k in range(n_steps)]
-        a = formatter.format(numbers, times, seqs & 0xFFFFFFFF, bools, whole)
-        b = python.format(numbers, times, seqs & 0xFFFFFFFF, bools, whole)
-        assert bytes(a.data) == bytes(b.data)
-        assert (a.log_times, a.sequences, a.step_ends) == (b.log_times, b.sequences, b.step_ends)
-        np.testing.assert_array_equal(a.offsets, b.offsets)
-        np.testing.assert_array_equal(a.lengths, b.lengths)
-        assert [a.messages(k) for k in range(n_steps)] == [b.messages(k) for k in range(n_steps)]
+    rec = Recorder(path, scenario={}, modal={}, versions={}, chunk_size=200_000,
+                   index_calculator=IndexCalculator(DT, 20.0), **kwargs)
+    for k, (outputs, contact) in enumerate(steps(300, unloaded_first=3)):
+        outputs = outputs * 10.0 ** rng.integers(-300, 300, 75)
+        outputs[k % 75] = (np.nan, np.inf, -0.0, 5e-324)[k % 4]
+        contact.in_contact[k % 4, k % 2] = bool(k % 3)
+        cosim = ODD_COSIM[k % len(ODD_COSIM)] if k % 4 else ODD_COSIM[0]
+        rec.record_step(k, k * 1_234_567_891 + 10**17, outputs, contact, cosim)
     rec.close()
+
+
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # inf and NaN in the steps
+def test_native_and_python_formatters_write_the_same_file(tmp_path: Path) -> None:
+    if native.fill_records() is None:
+        pytest.skip(native.status())
+    for kwargs in ({"background": False}, {"process": False}):
+        record_odd_run(tmp_path / "native.mcap", **kwargs)
+        with native.python_only():
+            record_odd_run(tmp_path / "python.mcap", **kwargs)
+        assert (tmp_path / "native.mcap").read_bytes() == (tmp_path / "python.mcap").read_bytes()
+    with native.python_only():
+        rec = Recorder(tmp_path / "p.mcap", scenario={}, modal={}, versions={}, background=False,
+                       index_calculator=IndexCalculator(DT, 20.0))
+        outputs, contact = synthetic_step(0, DT)
+        rec.record_step(0, 0, outputs, contact, {"x_us": 1.0})
+        assert isinstance(rec._engine._formatter, BatchFormatter)
+        assert not rec._engine._formatter.native
+        rec.close()
+
+
+@pytest.mark.skipif(native.fast_crc() is None, reason="no PCLMULQDQ CRC here")
+def test_fast_crc_is_zlibs_crc32() -> None:
+    import zlib
+
+    crc = native.fast_crc()
+    assert crc is not None
+    data = np.random.default_rng(3).integers(0, 256, 70_000, dtype=np.uint8).tobytes()
+    for n in [*range(0, 200), 1023, 4096, 65_537, len(data)]:
+        for start in (0, 1, 7):
+            chunk = data[start:start + n]
+            for value in (0, 0x12345678, 0xFFFFFFFF):
+                assert crc.crc32(chunk, value) == zlib.crc32(chunk, value), (n, start, value)
+    assert crc.crc32(bytearray(data[:999])) == zlib.crc32(data[:999])
