@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 import weakref
 from collections.abc import Mapping
 from multiprocessing.connection import Connection
@@ -24,7 +25,9 @@ from orchestrator.mcap_run import MESSAGES_PER_STEP, RunConfig, RunReport
 from orchestrator.step_ring import RingWriter
 from track_service.result import ContactResult
 
-DEFAULT_SLOTS = 256  # ~1 MB; at 0.5 ms per step the recorder may fall 0.13 s behind unnoticed
+# 4 MiB: ~0.1–0.2 s of steps at 100–200 µs a step, so the run need not wait while the
+# recorder process starts (~0.2 s), nor when it falls behind for a moment
+DEFAULT_SLOTS = 1024
 START_TIMEOUT_S = 60.0
 EXIT_TIMEOUT_S = 30.0
 
@@ -84,17 +87,42 @@ class RecorderProcess:
         self._error: tuple[str, str | None] | None = None  # message, remote traceback
         self._report: RunReport | None = None
         self._handed: int | None = None  # the ring's count, kept when the ring is unmapped
+        # not waited for here: the process starts (~0.2 s, imports) while the run sets out, and
+        # the ring holds the first steps meanwhile; `write` looks for its answer at every step
+        # until it is there, every other call waits for it
+        self._ready: dict[str, Any] | None = None
+        self._start_deadline = time.monotonic() + START_TIMEOUT_S
         try:
             self._send(("init", config))
-            if not self._reply.poll(START_TIMEOUT_S):
-                self._fail(f"the recorder process did not start within {START_TIMEOUT_S:g} s")
-            self.fast_append = bool(self._receive("ready")["fast_append"])
         except BaseException:
             self._shutdown()
             raise
 
     @property
+    def fast_append(self) -> bool:
+        return bool(self._await_ready()["fast_append"])
+
+    def _await_ready(self, wait: bool = True) -> dict[str, Any]:
+        """The process's "ready" answer (waiting for it, at most until the start deadline, if
+        `wait`); raises RecorderError if it failed to start. Without `wait`, {} while it starts."""
+        if self._ready is None:
+            if self._error is None:
+                left = self._start_deadline - time.monotonic()
+                if not self._reply.poll(max(0.0, left) if wait else 0.0):
+                    if not wait and left > 0.0:
+                        return {}
+                    self._fail(f"the recorder process did not start within {START_TIMEOUT_S:g} s")
+                else:
+                    self._ready = self._receive("ready")
+            if self._ready is None:
+                self._raise()
+        assert self._ready is not None
+        return self._ready
+
+    @property
     def pid(self) -> int:
+        """The recorder process's pid, once it is up (has answered the start)."""
+        self._await_ready()
         return self._proc.pid
 
     # -- per step --------------------------------------------------------------------------
@@ -103,12 +131,16 @@ class RecorderProcess:
               cosim: Mapping[str, Any], track_position_m: float) -> None:
         if self._error is not None or self._ring.failed:
             self._raise()
+        if self._ready is None:
+            self._await_ready(wait=False)  # raises if it failed to start
         self._ring.put(step, time_ns, track_position_m, outputs, contact, cosim,
                        self._check_alive)
 
     def _check_alive(self) -> None:
-        # while the ring is full: anything on the reply pipe now is an error or EOF
-        if self._ring.failed or self._reply.poll():
+        # while the ring is full: anything on the reply pipe now is "ready", an error or EOF
+        if self._ready is None:
+            self._await_ready(wait=False)
+        elif self._ring.failed or self._reply.poll():
             self._raise()
 
     # -- counts ----------------------------------------------------------------------------
@@ -156,6 +188,7 @@ class RecorderProcess:
     def _request(self, command: tuple[Any, ...], expect: str) -> Any:
         if self._error is not None:
             self._raise()
+        self._await_ready()
         self._send(command)
         return self._receive(expect)
 

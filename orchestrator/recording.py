@@ -161,7 +161,11 @@ class Recorder:
         file = open(self.part_path, "wb")  # noqa: SIM115 (the engine owns and closes it)
         self._engine: McapRun | RecorderProcess = (
             RecorderProcess(file, config, ring_slots) if use_process else McapRun(file, config))
-        self.fast_append = self._engine.fast_append
+
+    @property
+    def fast_append(self) -> bool:
+        """Whether the engine writes the records itself (else through Writer.add_message)."""
+        return self._engine.fast_append
 
     # -- per step --------------------------------------------------------------------------
 
