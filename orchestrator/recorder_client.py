@@ -25,9 +25,9 @@ from orchestrator.mcap_run import MESSAGES_PER_STEP, RunConfig, RunReport
 from orchestrator.step_ring import RingWriter
 from track_service.result import ContactResult
 
-# 4 MiB: ~0.1–0.2 s of steps at 100–200 µs a step, so the run need not wait while the
-# recorder process starts (~0.2 s), nor when it falls behind for a moment
-DEFAULT_SLOTS = 1024
+# 8 MiB: ~0.2–0.4 s of steps at 100–200 µs a step, so the run need not wait while the
+# recorder process starts (0.15–0.3 s), nor when it falls behind for a moment
+DEFAULT_SLOTS = 2048
 START_TIMEOUT_S = 60.0
 EXIT_TIMEOUT_S = 30.0
 

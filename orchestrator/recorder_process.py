@@ -38,7 +38,7 @@ from orchestrator.native import use_fast_crc
 from orchestrator.step_ring import RingReader
 
 IDLE_S = 0.01  # between looks at the ring when there is not a batch yet
-BATCH_STEPS = 64  # drain once this many are waiting (of the ring's 1024 slots: room to go on)
+BATCH_STEPS = 64  # drain once this many are waiting (of the ring's 2048 slots: room to go on)
 MAX_WAKEUPS = 5  # a smaller batch is taken after 50 ms (slow runs reach the file in time)
 ZSTD_LEVEL = 1  # faster than mcap's default 3 and smaller on these chunks (mcap_run)
 ABORTED = "the stepping process ended, or dropped its Recorder, without Recorder.close()"

@@ -66,7 +66,9 @@ def _anonymous_fd(size: int) -> int:
 class _Ring:
     def __init__(self, fd: int, n_slots: int) -> None:
         self.n_slots = n_slots
-        self._mm = mmap.mmap(fd, ring_bytes(n_slots))
+        # MAP_POPULATE: the pages are there from the start, the steps need not fault them in
+        flags = mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0)
+        self._mm = mmap.mmap(fd, ring_bytes(n_slots), flags=flags)
         self._buf = memoryview(self._mm)
         self._hdr = self._buf[:HEADER_BYTES].cast("q")
 
