@@ -9,6 +9,7 @@ ring header; for a death as soon as the ring is full) and by every later call.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -23,12 +24,18 @@ import numpy as np
 
 from orchestrator.mcap_run import MESSAGES_PER_STEP, RunConfig, RunReport
 from orchestrator.step_ring import RingWriter
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: the thread does the recording there (recording.Recorder)
+    fcntl = None  # type: ignore[assignment]
 from track_service.result import ContactResult
 
 # 8 MiB: ~0.2–0.4 s of steps at 100–200 µs a step, so the run need not wait while the
 # recorder process starts (0.15–0.3 s), nor when it falls behind for a moment
 DEFAULT_SLOTS = 2048
 START_TIMEOUT_S = 60.0
+PIPE_BYTES = 1 << 20  # Linux's default limit for an unprivileged pipe
 EXIT_TIMEOUT_S = 30.0
 
 
@@ -61,14 +68,20 @@ class RecorderProcess:
     def __init__(self, file: BinaryIO, config: RunConfig, n_slots: int = DEFAULT_SLOTS) -> None:
         self._ring = RingWriter(n_slots)
         ctrl_r, ctrl_w = os.pipe()
+        # the config (its IndexCalculator's windows: ~100 kB at 5 ms steps) fits the pipe, so
+        # sending it does not wait for the child to read it after its imports
+        with contextlib.suppress(AttributeError, OSError):  # Linux only; else the send waits
+            fcntl.fcntl(ctrl_w, fcntl.F_SETPIPE_SZ, PIPE_BYTES)  # type: ignore[union-attr]
         reply_r, reply_w = os.pipe()
         fds = (ctrl_r, reply_w, self._ring.fd, file.fileno())
         try:
             # a session of its own: a Ctrl-C on the terminal does not reach it (it ignores
             # SIGINT too); it ends when the run closes the recording or goes away
+            # -P (3.11+): not the current directory first on sys.path, so the child imports the
+            # orchestrator this process runs (_child_env), not one that happens to be there
             self._proc = subprocess.Popen(
-                [sys.executable, "-m", "orchestrator.recorder_process", *map(str, fds),
-                 str(n_slots)],
+                [sys.executable, *(["-P"] if sys.version_info >= (3, 11) else []), "-m",
+                 "orchestrator.recorder_process", *map(str, fds), str(n_slots)],
                 pass_fds=fds, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                 env=_child_env(), start_new_session=True)
         except BaseException:
