@@ -36,6 +36,7 @@ from track_service.result import ContactResult
 DEFAULT_SLOTS = 2048
 START_TIMEOUT_S = 60.0
 PIPE_BYTES = 1 << 20  # Linux's default limit for an unprivileged pipe
+READY_POLL_STEPS = 32  # while the recorder process starts, look for its answer every 32 steps
 EXIT_TIMEOUT_S = 30.0
 
 
@@ -101,8 +102,9 @@ class RecorderProcess:
         self._report: RunReport | None = None
         self._handed: int | None = None  # the ring's count, kept when the ring is unmapped
         # not waited for here: the process starts (~0.2 s, imports) while the run sets out, and
-        # the ring holds the first steps meanwhile; `write` looks for its answer at every step
-        # until it is there, every other call waits for it
+        # the ring holds the first steps meanwhile; `write` looks for its answer every
+        # READY_POLL_STEPS steps until it is there (a poll is a system call), every other call
+        # waits for it
         self._ready: dict[str, Any] | None = None
         self._start_deadline = time.monotonic() + START_TIMEOUT_S
         try:
@@ -144,7 +146,7 @@ class RecorderProcess:
               cosim: Mapping[str, Any], track_position_m: float) -> None:
         if self._error is not None or self._ring.failed:
             self._raise()
-        if self._ready is None:
+        if self._ready is None and not self._ring.written % READY_POLL_STEPS:
             self._await_ready(wait=False)  # raises if it failed to start
         self._ring.put(step, time_ns, track_position_m, outputs, contact, cosim,
                        self._check_alive)
