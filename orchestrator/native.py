@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from vehicle_fmu.build import cache_dir  # the one railcosim cache, beside the FMU builds
+
 SOURCE = Path(__file__).with_name("recording_kernels.c")
 # -ffp-contract=off: no fused multiply-adds, every operation rounded as numpy and Python round it
 _FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-ffp-contract=off", "-Wall", "-Wextra",
@@ -46,14 +48,6 @@ _SIGNATURES: dict[str, tuple[Any, list[Any]]] = {
     "railcosim_crc32_fast": (ctypes.c_int, []),
 }
 _state: dict[str, Any] = {}
-
-
-def cache_dir() -> Path:
-    """RAILCOSIM_CACHE if set, else the XDG cache directory (~/.cache/railcosim)."""
-    if os.environ.get("RAILCOSIM_CACHE"):
-        return Path(os.environ["RAILCOSIM_CACHE"])
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "railcosim"
 
 
 def library_path() -> Path:
