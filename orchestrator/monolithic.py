@@ -7,6 +7,8 @@ full nonlinear contact at every step (the rail is where the track model says at 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from orchestrator.coupling import WS, StepRecord
@@ -83,7 +85,10 @@ class MonolithicReference:
                               f"(residual {np.abs(residual).max():.3g} N)")
         self.u, self.v, self.a, self._current = u, vel, a, result
 
-    def step(self, n: int) -> StepRecord:
+    def step(self, n: int, meanwhile: Callable[[], None] | None = None) -> StepRecord:
+        """Step n, with CoSimulation.step's signature (`meanwhile` runs first: nothing overlaps)."""
+        if meanwhile is not None:
+            meanwhile()
         t_ns = n * self.step_ns
         outputs = np.concatenate([self.u, self.v, self.a])
         record = StepRecord(n, t_ns, outputs, self._current, {

@@ -65,6 +65,24 @@ def test_run_over_in_process_zenoh_records_every_topic_every_step(tmp_path: Path
     assert not out.with_suffix(".mcap.part").exists()
 
 
+def test_a_monolithic_run_is_recorded_like_a_cosimulation_and_agrees_with_it(tmp_path: Path) -> None:
+    """`run.coupling=monolithic` through `railcosim run` (what `railcosim bench` compares against)."""
+    from orchestrator.compare import relative_errors, trace_from_recording
+
+    overrides = ["run.track_length_m=20"]
+    mono = execute(RunOptions("default", [*overrides, "run.coupling=monolithic"], out=tmp_path / "m.mcap",
+                              transport="direct", progress=False))
+    cosim = execute(RunOptions("default", overrides, out=tmp_path / "c.mcap", transport="direct",
+                               progress=False))
+    assert mono.ok and cosim.ok, (mono.message, cosim.message)
+    assert mono.steps_done == cosim.steps_done == mono.steps_planned
+    messages, _, _ = _read(tmp_path / "m.mcap")
+    assert set(messages) == TOPICS
+    errors = relative_errors(trace_from_recording(tmp_path / "c.mcap"),
+                             trace_from_recording(tmp_path / "m.mcap"))
+    assert 0.0 < max(errors.values()) < 1e-2  # the coupling error, as railcosim bench reports it
+
+
 def test_no_irregularity_keeps_the_vehicle_in_equilibrium(tmp_path: Path) -> None:
     scenario = tmp_path / "flat.toml"
     scenario.write_text('name = "flat"\n[run]\nspeed_kmh = 80.0\ntrack_length_m = 10.0\n')
