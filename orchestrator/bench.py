@@ -22,6 +22,7 @@ import json
 import math
 import os
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -34,6 +35,7 @@ import numpy as np
 
 ROWS = ("monolithic", "in-process", "zenoh-one-process", "zenoh-two-process", "fmpy-simulate_fmu",
         "libcosim")
+OVERHEAD_PAIRS = 3  # runs with and without recording for the recording overhead
 RECORDED = {"monolithic", "in-process", "zenoh-one-process", "zenoh-two-process", "libcosim"}
 
 
@@ -205,13 +207,27 @@ def run_bench(scenario: str = "default", overrides: Sequence[str] = (), rows: Se
                 recordings[row] = path
             out["rows"].append({"name": row, **data})
         if "zenoh-two-process" in rows:
+            # One pair of runs differs by ±30 % on this machine from scheduling alone, so the
+            # overhead is the ratio of medians over OVERHEAD_PAIRS alternating pairs.
             if progress:
-                print("bench: zenoh-two-process without recording …", file=sys.stderr, flush=True)
-            bare = _child("zenoh-two-process-no-recording", scenario, overrides,
-                          Path(tmp) / "norec.mcap")
-            with_rec = next(r for r in out["rows"] if r["name"] == "zenoh-two-process")
-            out["recording_overhead"] = with_rec["wall_s"] / bare["wall_s"] - 1.0
-            out["zenoh_two_process_without_recording"] = bare
+                print(f"bench: zenoh-two-process with and without recording, {OVERHEAD_PAIRS} pairs …",
+                      file=sys.stderr, flush=True)
+            with_rec = [next(r for r in out["rows"] if r["name"] == "zenoh-two-process")]
+            bare = []
+            for k in range(OVERHEAD_PAIRS):
+                bare.append(_child("zenoh-two-process-no-recording", scenario, overrides,
+                                   Path(tmp) / "norec.mcap"))
+                if k + 1 < OVERHEAD_PAIRS:
+                    with_rec.append(_child("zenoh-two-process", scenario, overrides,
+                                           Path(tmp) / "rec.mcap"))
+            wall_with = statistics.median(r["wall_s"] for r in with_rec)
+            wall_bare = statistics.median(r["wall_s"] for r in bare)
+            out["recording_overhead"] = wall_with / wall_bare - 1.0
+            out["recording_overhead_loop"] = (statistics.median(r["us_per_exchange"] for r in with_rec)
+                                              / statistics.median(r["us_per_exchange"] for r in bare) - 1.0)
+            out["zenoh_two_process_without_recording"] = min(bare, key=lambda r: abs(r["wall_s"] - wall_bare))
+            out["recording_overhead_walls"] = {"with": [r["wall_s"] for r in with_rec],
+                                               "without": [r["wall_s"] for r in bare]}
         if "monolithic" in recordings:
             reference = trace_from_recording(recordings["monolithic"])
             for row in out["rows"]:
@@ -275,8 +291,9 @@ def format_table(b: dict[str, Any]) -> str:
     lines += ["", f"bare Zenoh round trip (pub/sub, two processes): {b['zenoh_rtt_us']:.0f} µs",
               f"bare FMU step (raw calls: inputs, doStep, outputs): {b['fmu_step_us']:.0f} µs"]
     if "recording_overhead" in b:
-        lines.append(f"recording overhead (zenoh-two-process with vs without): "
-                     f"{100 * b['recording_overhead']:.0f} %")
+        lines.append(f"recording overhead (zenoh-two-process with vs without, medians of {OVERHEAD_PAIRS} "
+                     f"runs each): {100 * b['recording_overhead']:.0f} % of the wall time, "
+                     f"{100 * b['recording_overhead_loop']:.0f} % of the stepping loop")
     if "libcosim_equals_ours" in b:
         lines.append("libcosim trajectory equals ours bit for bit: "
                      + ("yes" if b["libcosim_equals_ours"] else

@@ -1,0 +1,35 @@
+"""`railcosim bench --json` keeps its contract (issue #5) on a short track: every row runs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+ROWS = ["monolithic", "in-process", "zenoh-one-process", "zenoh-two-process", "fmpy-simulate_fmu",
+        "libcosim"]
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_bench_json_has_every_row_and_the_rows_agree_with_the_reference() -> None:
+    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "bench", "--json", "--set",
+                           "run.track_length_m=3"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout)
+    assert [r["name"] for r in out["rows"]] == ROWS
+    for row in out["rows"]:
+        assert {"name", "wall_s", "rtf", "us_per_exchange", "max_rel_error", "peak_rss_mb"} <= set(row)
+        assert row["wall_s"] > 0 and row["rtf"] > 0 and row["peak_rss_mb"] > 0, row["name"]
+    rows = {r["name"]: r for r in out["rows"]}
+    assert rows["monolithic"]["max_rel_error"] == 0.0
+    for name in ("in-process", "zenoh-one-process", "zenoh-two-process", "libcosim"):
+        assert 0.0 < rows[name]["max_rel_error"] < 1e-2, name  # the coupling error, not a broken row
+    # one co-simulation, three transports: the same numbers bit for bit
+    assert rows["in-process"]["max_rel_error"] == rows["zenoh-two-process"]["max_rel_error"]
+    assert out["zenoh_rtt_us"] > 0 and out["fmu_step_us"] > 0
+    assert len(out["recording_overhead_walls"]["with"]) == len(out["recording_overhead_walls"]["without"])
+    assert {t["target"] for t in out["targets"]} >= {"zenoh-two-process real-time factor >= 10",
+                                                    "recording adds <= 25 %"}
