@@ -268,6 +268,17 @@ class IndexCalculator:
                                            for a in q0.sum(axis=1)])
         self.values[_SY_LIMIT] = self.prudhomme_limit_N
 
+    def _static_load_from(self, normal_force_N: np.ndarray, n_rows: int) -> int:
+        """Unless known, the static load is the first of these `n_rows` steps with every wheel
+        loaded: set it; return that step's row (0 when known, `n_rows` when none is)."""
+        if self.static_wheel_load_N is not None:
+            return 0
+        hits = np.flatnonzero(np.all(normal_force_N.reshape(n_rows, -1) > 0.0, axis=1))
+        if not hits.size:
+            return n_rows
+        self._set_static_load(normal_force_N[int(hits[0])])
+        return int(hits[0])
+
     def step(self, vehicle_outputs: np.ndarray, contact: ContactResult) -> None:
         """Take one communication step's data; `values` then holds the current indices."""
         out = vehicle_outputs
@@ -331,12 +342,7 @@ class IndexCalculator:
             return
         k0 = self._k
         prev_dq, prev_limit = self.values[_DQ].copy(), self.values[_SY_LIMIT].copy()
-        first_loaded = 0
-        if self.static_wheel_load_N is None:
-            hits = np.flatnonzero(np.all(normal_force_N.reshape(n_rows, -1) > 0.0, axis=1))
-            first_loaded = int(hits[0]) if hits.size else n_rows
-            if hits.size:
-                self._set_static_load(normal_force_N[first_loaded])
+        first_loaded = self._static_load_from(normal_force_N, n_rows)
         later = np.arange(k0 + 1 - self._n_sperling, k0 + 1 - self._n_sperling + n_rows)
         windows = np.flatnonzero((later >= 0) & (later % self._sperling_every == 0)).tolist()
         cuts = sorted({0, first_loaded, *(w + 1 for w in windows), n_rows} & set(range(n_rows + 1)))
@@ -391,13 +397,7 @@ class IndexCalculator:
         k0 = self._k
         ks = np.arange(k0, k0 + n_rows)
         prev_dq, prev_limit = self.values[_DQ].copy(), self.values[_SY_LIMIT].copy()
-        # the static load: the first step with every wheel loaded, unless known
-        first_loaded = 0
-        if self.static_wheel_load_N is None:
-            hits = np.flatnonzero(np.all(normal_force_N.reshape(n_rows, -1) > 0.0, axis=1))
-            first_loaded = int(hits[0]) if hits.size else n_rows
-            if hits.size:
-                self._set_static_load(normal_force_N[first_loaded])
+        first_loaded = self._static_load_from(normal_force_N, n_rows)
 
         # Sperling: the car body accelerations into the ring, windows at the same steps as `step`
         outputs = vehicle_outputs

@@ -63,6 +63,23 @@ class _ArrayMessageIndex(MessageIndex):
         stream.write(pairs.astype("<u8", copy=False).tobytes())
 
 
+def _count(chunks: Any, stats: Any, n: int, t_min: int, t_max: int) -> None:
+    """Add `n` messages logged between `t_min` and `t_max` to the open chunk's and the file's
+    counts and time ranges (what mcap's Writer.add_message does per message)."""
+    if chunks.num_messages == 0:
+        chunks.message_start_time, chunks.message_end_time = t_min, t_max
+    else:
+        chunks.message_start_time = min(chunks.message_start_time, t_min)
+        chunks.message_end_time = max(chunks.message_end_time, t_max)
+    chunks.num_messages += n
+    if stats.message_count == 0:
+        stats.message_start_time = t_min
+    else:
+        stats.message_start_time = min(stats.message_start_time, t_min)
+    stats.message_end_time = max(stats.message_end_time, t_max)
+    stats.message_count += n
+
+
 class StepAppender:
     """`append(log_time, sequence, messages)` with messages = [(channel_id, data), ...], and
     `append_records(records, flush_due)` for many steps at once."""
@@ -114,20 +131,7 @@ class StepAppender:
             counts[channel_id] += 1
         buffer.write(b"".join(pieces))
 
-        n = len(messages)
-        if chunks.num_messages == 0:
-            chunks.message_start_time = log_time
-            chunks.message_end_time = log_time
-        else:
-            chunks.message_start_time = min(chunks.message_start_time, log_time)
-            chunks.message_end_time = max(chunks.message_end_time, log_time)
-        chunks.num_messages += n
-        if stats.message_count == 0:
-            stats.message_start_time = log_time
-        else:
-            stats.message_start_time = min(stats.message_start_time, log_time)
-        stats.message_end_time = max(stats.message_end_time, log_time)
-        stats.message_count += n
+        _count(chunks, stats, len(messages), log_time, log_time)
         self._finalize()
 
     def append_records(self, records: Records, flush_due: Callable[[int], bool]) -> None:
@@ -178,16 +182,4 @@ class StepAppender:
             index.parts.append(pairs[:, m])
             counts[channel_id] += stop - first
         t_min, t_max = min(times), max(times)
-        n = len(times) * len(records.channels)
-        if chunks.num_messages == 0:
-            chunks.message_start_time, chunks.message_end_time = t_min, t_max
-        else:
-            chunks.message_start_time = min(chunks.message_start_time, t_min)
-            chunks.message_end_time = max(chunks.message_end_time, t_max)
-        chunks.num_messages += n
-        if stats.message_count == 0:
-            stats.message_start_time = t_min
-        else:
-            stats.message_start_time = min(stats.message_start_time, t_min)
-        stats.message_end_time = max(stats.message_end_time, t_max)
-        stats.message_count += n
+        _count(chunks, stats, len(times) * len(records.channels), t_min, t_max)
