@@ -53,6 +53,10 @@ class RunResult:
     indices: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
     loop_s: float = 0.0  # time in the step loop (what µs per exchange divide)
+    # steps at which the recorder process's ring was full, so the loop waited, and the time lost:
+    # nonzero means the recording slowed this run down
+    recording_waits: int = 0
+    recording_wait_s: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -312,6 +316,9 @@ def execute(options: RunOptions) -> RunResult:
                 result.contact_loss_s = book.loss_steps * step_ns * 1e-9
                 if recorder is not None:
                     result.indices = _indices_summary(recorder)
+                    stats = recorder.stats
+                    result.recording_waits, result.recording_wait_s = (stats.ring_full_waits,
+                                                                       stats.ring_full_wait_s)
                     recorder.close(summary=summary_dict(result))
     return result
 
@@ -343,7 +350,8 @@ def _indices_summary(recorder: Any) -> dict[str, Any]:
 
 def summary_dict(result: RunResult) -> dict[str, Any]:
     return {"status": result.status, "message": result.message, "steps_done": result.steps_done,
-            "steps_planned": result.steps_planned, "wall_s": result.wall_s,
+            "steps_planned": result.steps_planned, "wall_s": result.wall_s, "loop_s": result.loop_s,
+            "recording_waits": result.recording_waits, "recording_wait_s": result.recording_wait_s,
             "peaks_from_equilibrium": result.peaks, "contact_loss_s": result.contact_loss_s,
             "indices": result.indices}
 
@@ -401,6 +409,9 @@ def format_summary(result: RunResult) -> str:
         lines.append(f"  {body:<10} " + ", ".join(parts))
     lines.append(f"contact loss: {result.contact_loss_s:.3f} s (any wheel)")
     lines += _format_indices(result.indices)
+    if result.recording_waits:
+        lines.append(f"the recording slowed the run: {result.recording_waits} steps waited for the "
+                     f"recorder process, {result.recording_wait_s:.3f} s in all")
     if result.recording is not None:
         lines.append(f"recording: {result.recording}")
     return "\n".join(lines)

@@ -61,7 +61,10 @@ def test_run_over_in_process_zenoh_records_every_topic_every_step(tmp_path: Path
         validator = jsonschema.Draft202012Validator(schemas[topic])
         for _, data in items[:: max(1, len(items) // 20)]:
             validator.validate(json.loads(data))
-    assert {"scenario", "modal", "versions"} <= set(metadata)
+    assert {"scenario", "modal", "versions", "summary"} <= set(metadata)
+    summary = {k: json.loads(v) for k, v in metadata["summary"].items()}  # MCAP metadata: JSON text
+    assert 0.0 < summary["loop_s"] <= summary["wall_s"]
+    assert summary["recording_waits"] == 0  # 19 steps fit the recorder's ring many times over
     assert not out.with_suffix(".mcap.part").exists()
 
 
