@@ -142,6 +142,7 @@ class CoSimulation:
         self._next: ContactResult | None = None  # contact at t_n already known (iterative)
         self._predicted_end: np.ndarray | None = None  # force the FMU assumed for t_n
         self._rail_start: tuple[np.ndarray, np.ndarray] | None = None  # rail (offset, rate) at t_n
+        self._end: np.ndarray | None = None  # FMU outputs at the end of the last step (= t_n)
         # (contact, ku, cv, start, end, rail_start) of the step just done: see _settle_prediction
         self._to_predict: tuple[ContactResult, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                 tuple[np.ndarray, np.ndarray]] | None = None
@@ -182,21 +183,18 @@ class CoSimulation:
         (the run records step n − 1 then: that work overlaps the exchange instead of adding to it)."""
         t_ns = n * self.step_ns
         end_ns = t_ns + self.step_ns
-        start = self.fmu.outputs().copy()
+        # the outputs at t_n: those the previous step ended with (the FMU has not moved since)
+        start = self._end if self._end is not None else self.fmu.outputs().copy()
         check_state(start, n, t_ns)
         t0 = time.perf_counter()
-        if self._next is None:
+        ask = self._next is None  # iterative: the contact at t_n is the previous step's accepted end
+        if ask:
             self.source.send(n, t_ns, end_ns, *wheelset_kinematics(start))
-            self._settle_prediction()
-            if meanwhile is not None:
-                meanwhile()
-            contact = self.source.receive()
-            rtt_s = time.perf_counter() - t0
-        else:  # iterative: the contact at t_n is the previous step's accepted end
-            contact, rtt_s = self._next, 0.0
-            self._settle_prediction()
-            if meanwhile is not None:
-                meanwhile()
+        self._settle_prediction()
+        if meanwhile is not None:
+            meanwhile()
+        contact = self.source.receive() if ask else self._next
+        rtt_s = time.perf_counter() - t0 if ask else 0.0
         self._next = None
         # interface residual of the previous step: its contact at t_n against what the FMU assumed
         residual = (float(np.abs(contact.generalized_force - self._predicted_end).max())
@@ -215,14 +213,13 @@ class CoSimulation:
             t1 = time.perf_counter()
             self.fmu.set_inputs()
             self.fmu.do_step(t_ns * 1e-9, self.h)
-            end = self.fmu.outputs()  # the FMU's reused buffer
+            end = self.fmu.outputs().copy()
             fmu_s += time.perf_counter() - t1
             if self.scheme != "iterative":
-                self._to_predict = (contact, ku, cv, start, end.copy(), rail_start)
+                self._to_predict = (contact, ku, cv, start, end, rail_start)
                 break
             predicted = self._predicted(contact, ku, cv, start, end, rail_start)
-            d_end, v_end = (a.copy() for a in wheelset_kinematics(end))
-            after = self.source.contact(n + 1, end_ns, end_ns + self.step_ns, d_end, v_end)
+            after = self.source.contact(n + 1, end_ns, end_ns + self.step_ns, *wheelset_kinematics(end))
             residual = float(np.abs(after.generalized_force - predicted).max())
             if residual <= self.tolerance_N or iterations >= self.iterations_max:
                 self._next = after
@@ -233,8 +230,8 @@ class CoSimulation:
             cv = 0.5 * (contact.damping_jacobian + after.damping_jacobian)
             self.fmu.set_state(self._state)
             iterations += 1
-        # the rail at this step's end, where the next step starts
-        self._rail_start = (contact.rail_offset, contact.rail_rate)
+        # the outputs and the rail at this step's end, where the next step starts
+        self._end, self._rail_start = end, (contact.rail_offset, contact.rail_rate)
         return StepRecord(n, t_ns, start, contact, {
             "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": fmu_s / iterations * 1e6,
             "interface_residual": residual, "iterations": iterations,
