@@ -180,24 +180,19 @@ class _StatePublisher:
 
         from track_service import keys
         from track_service.protocol import VehicleStateEncoder
-        from track_service.zenoh_config import has_matching
+        from track_service.zenoh_config import MatchingFlag
 
         self._encoder = VehicleStateEncoder(run_id)
         self._pub = session.declare_publisher(keys.vehicle_state_key(run_id), express=False,
                                               congestion_control=zenoh.CongestionControl.DROP)
-        # nobody watching: nothing to encode or send (kept by a listener, not asked every step)
-        self._listener = self._pub.declare_matching_listener(self._on_matching)
-        self._watched = has_matching(self._pub)
-
-    def _on_matching(self, status: Any) -> None:
-        self._watched = bool(status.matching)
+        self._watch = MatchingFlag(self._pub)  # nobody watching: nothing to encode or send
 
     def publish(self, step: int, time_ns: int, outputs: np.ndarray) -> None:
-        if self._watched:
+        if self._watch.matching:
             self._pub.put(bytes(self._encoder.encode(step, time_ns, outputs)))
 
     def close(self) -> None:
-        self._listener.undeclare()
+        self._watch.undeclare()
         self._pub.undeclare()
 
 
@@ -228,7 +223,6 @@ class _StepBook:
                                        track_position_m=self._start_m + self._speed_mps * rec.time_ns * 1e-9)
         self._result.steps_done = rec.step + 1
         self._progress.update(rec.step + 1)
-
 
 
 def _summary_peaks(peak: np.ndarray) -> dict[str, dict[str, float]]:

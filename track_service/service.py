@@ -26,7 +26,7 @@ import zenoh
 from track_service import keys
 from track_service import protocol as p
 from track_service.result import ARRAY_FIELDS, FIELD_SLICES, ContactResult
-from track_service.zenoh_config import has_matching
+from track_service.zenoh_config import MatchingFlag, has_matching
 
 log = logging.getLogger(__name__)
 
@@ -70,10 +70,7 @@ class _Run:
     last_time_ns: int = 0
     last_end_time_ns: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
-    # Whether anyone subscribes to the irregularity, kept by a matching listener: asking the
-    # publisher every step cost ~13 µs.
-    irregularity_watched: bool = False
-    irregularity_listener: Any = None
+    irregularity_watch: MatchingFlag | None = None  # anyone subscribed to the irregularity?
     in_contact: np.ndarray = field(default_factory=lambda: np.empty((4, 2), dtype=np.bool_))
 
     def order_error(self, step: int, time_ns: int) -> str | None:
@@ -120,26 +117,24 @@ class _Run:
                 payload = self.reply_encoder.seal(step, time_ns, end_ns, seq)
             except Exception:  # _serve evaluates again and reports the failure
                 return False
-            self.reply_pub.put(payload)
-            self.last_step, self.last_time_ns, self.last_end_time_ns = step, time_ns, end_ns
-            if self.irregularity_watched:
-                irregularity = self.reply_encoder.body[_IRREGULARITY].reshape(_IRREGULARITY_SHAPE)
-                message = self.irregularity_encoder.encode(step, time_ns, end_ns, irregularity)
-                self.irregularity_pub.put(message)
-            prepare = getattr(self.model, "prepare", None)
-            if prepare is not None:  # the next step, of the same length, while the vehicle steps
-                try:
-                    prepare(p.ns_to_s(end_ns), p.ns_to_s(2 * end_ns - time_ns))
-                except Exception:  # only a guess: the next request computes its own track
-                    log.debug("preparing the step after %d failed", step, exc_info=True)
+            self.answered(payload, step, time_ns, end_ns,
+                          self.reply_encoder.body[_IRREGULARITY].reshape(_IRREGULARITY_SHAPE))
             return True
 
-    def watch_irregularity_subscribers(self) -> None:
-        def on_status(status: zenoh.MatchingStatus) -> None:
-            self.irregularity_watched = bool(status.matching)
-
-        self.irregularity_listener = self.irregularity_pub.declare_matching_listener(on_status)
-        self.irregularity_watched = has_matching(self.irregularity_pub)
+    def answered(self, payload: bytearray, step: int, time_ns: int, end_ns: int,
+                 irregularity_m: np.ndarray) -> None:
+        """Send the reply of a step, whichever path computed it (hold `lock`): note the step,
+        publish the irregularity to whoever watches, prepare the next step's track."""
+        self.reply_pub.put(payload)
+        self.last_step, self.last_time_ns, self.last_end_time_ns = step, time_ns, end_ns
+        if self.irregularity_watch is not None and self.irregularity_watch.matching:
+            self.irregularity_pub.put(self.irregularity_encoder.encode(step, time_ns, end_ns, irregularity_m))
+        prepare = getattr(self.model, "prepare", None)
+        if prepare is not None:  # the next step, of the same length, while the vehicle steps
+            try:
+                prepare(p.ns_to_s(end_ns), p.ns_to_s(2 * end_ns - time_ns))
+            except Exception:  # only a guess: the next request computes its own track
+                log.debug("preparing the step after %d failed", step, exc_info=True)
 
 
 def _echo(data: bytes) -> tuple[int, int, int, int]:
@@ -222,8 +217,8 @@ class TrackService:
         with self._lock:
             self._by_request_key = {k: r for k, r in self._by_request_key.items() if r is not run}
         with run.lock:  # let a request being answered finish first
-            if run.irregularity_listener is not None:
-                run.irregularity_listener.undeclare()
+            if run.irregularity_watch is not None:
+                run.irregularity_watch.undeclare()
             run.reply_pub.undeclare()
             run.irregularity_pub.undeclare()
 
@@ -306,7 +301,7 @@ class TrackService:
                     irregularity_encoder=p.IrregularityEncoder(run_id),
                     request_reader=p.ContactRequestReader(run_id),
                 )
-                run.watch_irregularity_subscribers()
+                run.irregularity_watch = MatchingFlag(run.irregularity_pub)
                 self._runs[run_id] = run
                 self._by_request_key = {**self._by_request_key, keys.contact_request_key(run_id): run}
                 return run
@@ -375,14 +370,7 @@ class TrackService:
                 msg = f"model failed at step {h.step}: {type(exc).__name__}: {exc}"
                 self._send_error(run_id, p.ErrorCode.MODEL_FAILED, msg, data, run)
                 return
-            run.reply_pub.put(payload)
-            run.last_step, run.last_time_ns, run.last_end_time_ns = (
-                h.step, h.time_ns, h.end_time_ns,
-            )  # fmt: skip
-            if run.irregularity_watched:  # spare the encoding when nobody listens
-                run.irregularity_pub.put(
-                    run.irregularity_encoder.encode(h.step, h.time_ns, h.end_time_ns, result.irregularity_m)
-                )
+            run.answered(payload, h.step, h.time_ns, h.end_time_ns, result.irregularity_m)
 
     def _send_error(
         self,

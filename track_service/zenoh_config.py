@@ -106,6 +106,22 @@ def has_matching(entity: zenoh.Publisher) -> bool:
     return bool(getattr(status, "matching", status))
 
 
+class MatchingFlag:
+    """Whether a publisher has matching subscribers, kept up to date by a matching listener: for
+    per-step checks (asking `matching_status` costs ~13 µs a call, reading `matching` nothing)."""
+
+    def __init__(self, publisher: zenoh.Publisher) -> None:
+        # the listener first: a change after it is declared reaches `matching` either way
+        self._listener = publisher.declare_matching_listener(self._on_status)
+        self.matching = has_matching(publisher)
+
+    def _on_status(self, status: Any) -> None:
+        self.matching = bool(status.matching)
+
+    def undeclare(self) -> None:
+        self._listener.undeclare()
+
+
 def open_session(config: zenoh.Config | None = None) -> zenoh.Session:
     """Open a session; without a config, an in-process one (peer, no listener, no scouting)."""
     zenoh.init_log_from_env_or("error")  # Rust warnings on stderr otherwise (rmw_zenoh #563)
