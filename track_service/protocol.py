@@ -24,7 +24,11 @@ from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, FIELD_SLICES, Contac
 MAGIC = b"RCTS"
 VERSION = 1
 # magic, version, kind, run digest, step, time_ns, end_time_ns, seq, body size
-HEADER = struct.Struct("<4sHHQQqqII")
+# magic, version, kind, run digest (fixed per run and kind), then step, time_ns, end_time_ns,
+# seq, body size: the per-step readers compare the first part and unpack the rest
+_PREFIX = struct.Struct("<4sHHQ")
+_REST = struct.Struct("<QqqII")
+HEADER = struct.Struct(_PREFIX.format + _REST.format[1:])  # "<4sHHQQqqII", 48 B
 HEADER_SIZE = HEADER.size  # 48, so float64 bodies start 8-byte aligned
 F64 = np.dtype("<f8")
 
@@ -397,8 +401,6 @@ def decode_contact_request(data: bytes, run_id: str) -> ContactRequest:
     return ContactRequest(header, values[:16].reshape(4, 4), values[16:].reshape(4, 4))
 
 
-_PREFIX = struct.Struct("<4sHHQ")  # the header's magic, version, kind and run digest (16 B)
-_REST = struct.Struct("<QqqII")  # then step, time_ns, end_time_ns, seq, body size
 _REQUEST_BODY = FIXED_BODY_SIZE[Kind.CONTACT_REQUEST]
 _REPLY_BODY = FIXED_BODY_SIZE[Kind.CONTACT_REPLY]
 
@@ -513,7 +515,7 @@ class ContactReplyReader:
             return None
         if not data.startswith(header):
             return None
-        values = np.frombuffer(data, F64, offset=HEADER_SIZE).copy()  # writable and native
+        values = np.frombuffer(data, F64, offset=HEADER_SIZE).astype(np.float64)  # as decode_contact_reply
         flags = values[_IN_CONTACT]
         in_contact = flags == 1.0
         if not np.isfinite(values).all() or not (flags == in_contact).all():
