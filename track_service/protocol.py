@@ -23,7 +23,6 @@ from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, FIELD_SLICES, Contac
 
 MAGIC = b"RCTS"
 VERSION = 1
-# magic, version, kind, run digest, step, time_ns, end_time_ns, seq, body size
 # magic, version, kind, run digest (fixed per run and kind), then step, time_ns, end_time_ns,
 # seq, body size: the per-step readers compare the first part and unpack the rest
 _PREFIX = struct.Struct("<4sHHQ")
