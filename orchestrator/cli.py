@@ -156,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "with the track service in another process; FMPy's simulate_fmu "
                                    "and libcosim (extra 'bench') on the same steps; the bare Zenoh "
                                    "round trip and FMU step; and the performance targets met or "
-                                   "missed. Takes a few minutes.")
+                                   "missed. Takes about a minute (longer on a busy machine).")
     p.add_argument("--json", action="store_true", help="print the JSON object instead of the table")
     p.add_argument("--scenario", default="default", help="scenario name or file (default: default)")
     p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
