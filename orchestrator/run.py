@@ -148,7 +148,8 @@ def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[
     if options.connect or options.zenoh_config:
         config = build_config(listen=None, connect=list(options.connect) or None,
                               config_file=options.zenoh_config)
-        with open_session(config) as session, TrackClient(session, run_id, timeout_s) as client:
+        with (open_session(config) as session,
+              TrackClient(session, run_id, timeout_s, busy_wait=scenario.run["busy_wait"]) as client):
             try:
                 client.wait_until_alive(timeout_s)
                 client.configure(track_config)

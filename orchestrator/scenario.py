@@ -40,6 +40,8 @@ _RUN_KEYS: dict[str, tuple[type, Any, Any, str]] = {
     "iterations_max": (int, 20, lambda x: 1 <= x <= 1000, "be an integer in [1, 1000]"),
     "tolerance_N": (float, 1.0, lambda x: x > 0, "be positive"),
     "service_timeout_s": (float, 5.0, lambda x: 0 < x <= 3600, "be in (0, 3600] s"),
+    # wait for a track service in another process by busy-waiting (track_service/inbox.py)
+    "busy_wait": (bool, True, lambda x: True, ""),
 }
 _OUTPUT_KEYS: dict[str, tuple[type, Any, Any, str]] = {
     "path": (str, "", lambda x: True, ""),

@@ -15,6 +15,7 @@ from types import FrameType
 import zenoh
 
 from track_service import keys
+from track_service.inbox import DEFAULT_BUSY_WAIT_S
 from track_service.service import TrackService
 from track_service.zenoh_config import (
     DEFAULT_ENDPOINT,
@@ -25,11 +26,24 @@ from track_service.zenoh_config import (
 )
 
 
+def _seconds(text: str) -> float:
+    value = float(text)
+    if not 0 <= value <= 10:
+        raise argparse.ArgumentTypeError(f"must be in [0, 10] s, got {text}")
+    return value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser)
     parser.add_argument(
         "--run-id", action="append", dest="run_ids", metavar="ID",
         help="serve only this run id (repeatable); default: any run under railcosim/*/…",
+    )  # fmt: skip
+    parser.add_argument(
+        "--busy-wait", type=_seconds, default=DEFAULT_BUSY_WAIT_S, metavar="SECONDS",
+        help="after each contact request, busy-wait this long for the next one instead of "
+             "sleeping (a run's next request comes within a millisecond; a sleeping thread "
+             f"wakes 0.1–0.3 ms later); 0: never (default {DEFAULT_BUSY_WAIT_S:g})",
     )  # fmt: skip
     parser.epilog = (
         f"Without --listen, --connect or --config it listens on {DEFAULT_ENDPOINT} only "
@@ -89,7 +103,7 @@ def main(args: argparse.Namespace) -> int:
             print(f"railcosim track-service: cannot open a Zenoh session: {exc}", file=sys.stderr)
             return 1
         try:
-            with TrackService(session, run_ids) as service:
+            with TrackService(session, run_ids, busy_wait_s=args.busy_wait) as service:
                 where = ", ".join(listening_on(session, config)) or "no endpoint (connect only)"
                 runs = ", ".join(service.patterns) if run_ids else "any run id"
                 print(

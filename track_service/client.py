@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import queue
 import threading
 import time
 from collections.abc import Mapping
@@ -14,6 +13,7 @@ import zenoh
 
 from track_service import keys
 from track_service import protocol as p
+from track_service.inbox import Inbox
 from track_service.result import ContactResult
 from track_service.zenoh_config import has_matching
 
@@ -40,7 +40,8 @@ class TrackClient:
     One client per run and process: the orchestrator is the only caller of its run.
     """
 
-    def __init__(self, session: zenoh.Session, run_id: str, timeout_s: float = 5.0) -> None:
+    def __init__(self, session: zenoh.Session, run_id: str, timeout_s: float = 5.0, *,
+                 busy_wait: bool = False) -> None:
         if not timeout_s > 0:
             raise ValueError(f"timeout_s must be positive, got {timeout_s}")
         self.run_id = keys.validate_run_id(run_id)
@@ -52,12 +53,9 @@ class TrackClient:
         self._call_lock = threading.Lock()
         self._seq = 0
         self._pending: tuple[int, int, int, int, float] | None = None  # step, times, seq, sent at
-        # Replies are queued by Zenoh's thread with no Python code of ours (the C queue's put is the
-        # callback) and read on the caller's thread: measured ~20 µs per step less than a Python
-        # callback that matched the reply and set an Event.
-        self._replies: queue.SimpleQueue[zenoh.Sample] = queue.SimpleQueue()
-        # Subscribe to replies before anything is sent, so no reply can be missed.
-        self._sub = session.declare_subscriber(keys.contact_reply_key(run_id), self._replies.put)
+        # Subscribe to replies before anything is sent, so no reply can be missed. `busy_wait`
+        # for a service in another process (track_service/inbox.py says why).
+        self._replies = Inbox(session, keys.contact_reply_key(run_id), busy_wait)
         self._pub = session.declare_publisher(
             keys.contact_request_key(run_id), congestion_control=CONGESTION, express=True
         )
@@ -68,7 +66,7 @@ class TrackClient:
     def close(self) -> None:
         if not self._closed:
             self._closed = True
-            self._sub.undeclare()
+            self._replies.undeclare()
             self._pub.undeclare()
 
     def __enter__(self) -> TrackClient:
@@ -195,14 +193,13 @@ class TrackClient:
         (step, time_ns, end_time_ns, seq, t0), self._pending = self._pending, None
         deadline = t0 + self.timeout_s
         while True:
-            try:
-                data = self._replies.get(timeout=max(deadline - time.perf_counter(), 0.0))
-            except queue.Empty:
+            data = self._replies.get(deadline)
+            if data is None:
                 raise TrackServiceTimeout(
                     f"track service for run {self.run_id!r} stopped answering: no reply to "
                     f"step {step} after {self.timeout_s:g} s",
                     step=step,
-                ) from None
+                )
             reply = data.payload.to_bytes()
             result = self._reader.read(reply, step, time_ns, end_time_ns, seq)
             if result is not None:  # the reply awaited, well formed: the per-step case

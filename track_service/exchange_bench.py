@@ -3,8 +3,9 @@
     python -m track_service.exchange_bench [shared|twosess|twoproc] [-n 3000] [--rounds 3]
 
 `patterns`: get/queryable vs pub/sub ping-pong with the protocol's payload sizes (304-B request,
-2288-B reply), no decoding. `service`: the real TrackClient/TrackService exchange with a model
-that returns a precomputed result, i.e. transport + serialisation + checks, no physics.
+2288-B reply), no decoding; pub/sub with both sides blocking, and busy-waiting as the exchange
+between processes does (track_service/inbox.py). `service`: the real TrackClient/TrackService
+exchange with a model that returns a precomputed result, i.e. transport + serialisation + checks, no physics.
 Medians and percentiles are in µs; the first 10 % of each series is warm-up and is dropped.
 """
 
@@ -14,7 +15,6 @@ import argparse
 import statistics
 import subprocess
 import sys
-import threading
 import time
 from typing import Any
 
@@ -23,6 +23,7 @@ import zenoh
 
 from track_service import protocol as p
 from track_service.client import TrackClient
+from track_service.inbox import DEFAULT_BUSY_WAIT_S, BusyServer, Inbox
 from track_service.result import ARRAY_FIELDS, ContactResult
 from track_service.service import TrackService
 from track_service.zenoh_config import build_config, has_matching, open_session
@@ -46,24 +47,29 @@ class ConstantModel:
         return ContactResult(step=step, time_s=time_s, end_time_s=end_time_s, **self._arrays)
 
 
-def _serve_patterns(session: zenoh.Session) -> list[Any]:
+def _serve_patterns(session: zenoh.Session, busy_wait: bool) -> list[Any]:
+    """The far side; `busy_wait` when it runs in a process of its own (as the service does)."""
     def on_query(query: zenoh.Query) -> None:
         with query:
             query.payload.to_bytes()  # type: ignore[union-attr]
             query.reply("bench/queryable", REPLY)
 
-    pub = session.declare_publisher("bench/reply", congestion_control=BLOCK, express=True)
+    pubs = {wait: session.declare_publisher(f"bench/reply/{wait}", congestion_control=BLOCK, express=True)
+            for wait in ("blocking", "busy")}
 
     def on_request(sample: zenoh.Sample) -> None:
         sample.payload.to_bytes()
-        pub.put(REPLY)
+        pubs[str(sample.key_expr).rsplit("/", 1)[1]].put(REPLY)
 
     return [
         session.declare_queryable("bench/queryable", on_query, complete=True),
-        pub,
-        session.declare_subscriber("bench/request", on_request),
+        *pubs.values(),
+        session.declare_subscriber("bench/request/blocking", on_request),
+        # the far side of the busy-waiting pattern waits as the track service does
+        *([BusyServer(session, "bench/request/busy", on_request, DEFAULT_BUSY_WAIT_S)] if busy_wait else []),
         session.liveliness().declare_token("bench/alive"),
-        TrackService(session, None, model_factory=ConstantModel),
+        TrackService(session, None, model_factory=ConstantModel,
+                     busy_wait_s=DEFAULT_BUSY_WAIT_S if busy_wait else 0.0),
     ]
 
 
@@ -88,30 +94,33 @@ def _get_queryable(session: zenoh.Session, n: int) -> list[float]:
     return out
 
 
-def _pub_sub(session: zenoh.Session, n: int) -> list[float]:
-    replied = threading.Event()
-    sub = session.declare_subscriber("bench/reply", lambda s: (s.payload.to_bytes(), replied.set()))
-    pub = session.declare_publisher("bench/request", congestion_control=BLOCK, express=True)
+def _pub_sub(session: zenoh.Session, n: int, busy_wait: bool) -> list[float]:
+    """Ping-pong as TrackClient and TrackService do it: busy-waiting on both sides, or blocking
+    on both (replies through the client's queue, requests answered on Zenoh's thread)."""
+    wait = "busy" if busy_wait else "blocking"
+    inbox = Inbox(session, f"bench/reply/{wait}", busy_wait)
+    pub = session.declare_publisher(f"bench/request/{wait}", congestion_control=BLOCK, express=True)
     deadline = time.monotonic() + 5
     while not has_matching(pub) and time.monotonic() < deadline:
         time.sleep(0.01)
     time.sleep(0.2)  # let the far side learn of our reply subscriber
     out = []
     for _ in range(n):
-        replied.clear()
         t0 = time.perf_counter_ns()
         pub.put(REQUEST)
-        if not replied.wait(2.0):
+        sample = inbox.get(time.perf_counter() + 2.0)
+        if sample is None:
             raise RuntimeError("pub/sub reply lost")
+        sample.payload.to_bytes()
         out.append((time.perf_counter_ns() - t0) / 1e3)
-    sub.undeclare()
+    inbox.undeclare()
     pub.undeclare()
     return out
 
 
-def _service(session: zenoh.Session, n: int) -> list[float]:
+def _service(session: zenoh.Session, n: int, busy_wait: bool) -> list[float]:
     zeros = np.zeros((4, 4))
-    with TrackClient(session, "bench-run", timeout_s=2.0) as client:
+    with TrackClient(session, "bench-run", timeout_s=2.0, busy_wait=busy_wait) as client:
         client.wait_until_alive(10.0)
         client.configure({})
         out = []
@@ -128,14 +137,18 @@ def summarise(label: str, samples: list[float]) -> dict[str, Any]:
     return {"path": label, "median_us": statistics.median(xs), "p5_us": q[0], "p95_us": q[-1]}
 
 
-def measure(client: zenoh.Session, place: str, n: int, rounds: int) -> list[dict[str, Any]]:
-    """Alternate the methods `rounds` times: on 2 cores runs are bimodal (scheduling)."""
+def measure(client: zenoh.Session, place: str, n: int, rounds: int,
+            other_process: bool = False) -> list[dict[str, Any]]:
+    """Alternate the methods `rounds` times: on 2 cores runs are bimodal (scheduling). Busy-waiting
+    only between processes (in one, the two waiting threads would contend for the GIL)."""
     _wait_alive(client)
     out = []
     for _ in range(rounds):
         out.append(summarise(f"{place}: get/queryable", _get_queryable(client, n)))
-        out.append(summarise(f"{place}: pub/sub", _pub_sub(client, n)))
-        out.append(summarise(f"{place}: TrackClient.contact", _service(client, n)))
+        out.append(summarise(f"{place}: pub/sub, blocking", _pub_sub(client, n, False)))
+        if other_process:
+            out.append(summarise(f"{place}: pub/sub", _pub_sub(client, n, True)))
+        out.append(summarise(f"{place}: TrackClient.contact", _service(client, n, other_process)))
     return out
 
 
@@ -143,14 +156,14 @@ def run(mode: str, n: int, rounds: int, port: int) -> list[dict[str, Any]]:
     endpoint = f"tcp/127.0.0.1:{port}"
     if mode == "shared":
         with open_session(build_config()) as session:
-            keep = _serve_patterns(session)
+            keep = _serve_patterns(session, False)
             try:
                 return measure(session, "one shared session", n, rounds)
             finally:
                 keep[-1].close()
     if mode == "twosess":
         with open_session(build_config([endpoint])) as server:
-            keep = _serve_patterns(server)
+            keep = _serve_patterns(server, False)
             try:
                 with open_session(build_config(connect=[endpoint])) as client:
                     return measure(client, "two sessions, one process", n, rounds)
@@ -162,7 +175,7 @@ def run(mode: str, n: int, rounds: int, port: int) -> list[dict[str, Any]]:
         try:
             server.stdout.readline()  # type: ignore[union-attr]  # "ready"
             with open_session(build_config(connect=[endpoint])) as client:
-                return measure(client, "two processes", n, rounds)
+                return measure(client, "two processes", n, rounds, other_process=True)
         finally:
             server.stdin.close()  # type: ignore[union-attr]
             server.wait(10)
@@ -178,7 +191,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.mode == "serve":  # the far end of "twoproc"; runs until stdin closes
         with open_session(build_config([f"tcp/127.0.0.1:{args.port}"])) as session:
-            keep = _serve_patterns(session)
+            keep = _serve_patterns(session, True)
             print("ready", flush=True)
             sys.stdin.read()
             keep[-1].close()

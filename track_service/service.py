@@ -25,6 +25,7 @@ import zenoh
 
 from track_service import keys
 from track_service import protocol as p
+from track_service.inbox import BusyServer
 from track_service.result import ARRAY_FIELDS, FIELD_SLICES, ContactResult
 from track_service.zenoh_config import MatchingFlag, has_matching
 
@@ -150,7 +151,9 @@ class TrackService:
     """Serve `run_ids` (None: any run id) on `session` until `close()`.
 
     Runs inside the caller's process when given the caller's session, or alone in its own
-    process (`python -m track_service`).
+    process (`python -m track_service`). `busy_wait_s` > 0: requests are taken by a thread that
+    busy-waits that long after each one (for orchestrators in other processes: lower latency,
+    track_service/inbox.py); 0: Zenoh's thread answers them (for one in this process).
     """
 
     def __init__(
@@ -160,6 +163,7 @@ class TrackService:
         *,
         model_factory: ModelFactory = default_model_factory,
         match_timeout_s: float = 1.0,
+        busy_wait_s: float = 0.0,
     ) -> None:
         if run_ids is not None and not run_ids:
             raise ValueError("run_ids is empty: pass None to serve any run id")
@@ -181,8 +185,10 @@ class TrackService:
         try:
             # Subscriber and queryable first, token last: a client that sees the token can send.
             for run in self.patterns:
+                key = keys.contact_request_key(run)
                 self._declared.append(
-                    session.declare_subscriber(keys.contact_request_key(run), self._on_contact_request)
+                    BusyServer(session, key, self._on_contact_request, busy_wait_s) if busy_wait_s > 0
+                    else session.declare_subscriber(key, self._on_contact_request)
                 )
                 self._declared.append(
                     session.declare_queryable(keys.configure_key(run), self._on_configure, complete=True)

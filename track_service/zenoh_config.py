@@ -69,6 +69,13 @@ def build_config(
                 "mode")
     if _unset(config, "scouting/multicast/enabled"):
         _insert(config, "scouting/multicast/enabled", False, "scouting")
+    if _unset(config, "transport/unicast/lowlatency") and _unset(config, "transport/unicast/qos/enabled"):
+        # The low-latency transport writes each message from the publishing thread instead of
+        # handing it to a transmit task: one thread wake-up less per message, 30–40 µs less per
+        # exchange between processes (docs/protocol.md). It needs QoS off; a peer configured
+        # otherwise still connects (the transport falls back).
+        _insert(config, "transport/unicast/lowlatency", True, "transport")
+        _insert(config, "transport/unicast/qos/enabled", False, "transport")
     if listen is not None:
         _insert(config, "listen/endpoints", list(listen), "--listen")
     elif _unset(config, "listen/endpoints"):
