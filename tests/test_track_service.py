@@ -135,9 +135,10 @@ def session() -> Iterator[zenoh.Session]:
     s.close()
 
 
-@pytest.fixture
-def fake_service(session: zenoh.Session) -> Iterator[TrackService]:
-    with TrackService(session, None, model_factory=FakeModel) as service:
+@pytest.fixture(params=[0.0, 0.02], ids=["on-zenohs-thread", "busy-waiting"])
+def fake_service(session: zenoh.Session, request: pytest.FixtureRequest) -> Iterator[TrackService]:
+    """Both ways a service takes requests answer alike (track_service/inbox.py)."""
+    with TrackService(session, None, model_factory=FakeModel, busy_wait_s=request.param) as service:
         yield service
 
 

@@ -50,7 +50,8 @@ def build_config(
     it leaves at Zenoh's built-in values: mode peer (client when it only connects, listening
     nowhere), multicast scouting off, listen on
     `default_listen` (nothing by default: a session in the orchestrator's process needs no
-    listener). `listen`/`connect`, when given, replace the endpoint lists of the file.
+    listener). Without a file, the transport is Zenoh's low-latency one (QoS off).
+    `listen`/`connect`, when given, replace the endpoint lists of the file.
     """
     if config_file is not None:
         try:
@@ -69,11 +70,11 @@ def build_config(
                 "mode")
     if _unset(config, "scouting/multicast/enabled"):
         _insert(config, "scouting/multicast/enabled", False, "scouting")
-    if _unset(config, "transport/unicast/lowlatency") and _unset(config, "transport/unicast/qos/enabled"):
+    if config_file is None:  # a config file's transport is left as it says (or Zenoh's default)
         # The low-latency transport writes each message from the publishing thread instead of
         # handing it to a transmit task: one thread wake-up less per message, 30–40 µs less per
         # exchange between processes (docs/protocol.md). It needs QoS off; a peer configured
-        # otherwise still connects (the transport falls back).
+        # otherwise still connects.
         _insert(config, "transport/unicast/lowlatency", True, "transport")
         _insert(config, "transport/unicast/qos/enabled", False, "transport")
     if listen is not None:
