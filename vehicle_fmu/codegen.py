@@ -3,9 +3,18 @@
 from __future__ import annotations
 
 import uuid
-from xml.sax.saxutils import quoteattr
 
 from vehicle_fmu import variables as v
+
+
+def quoteattr(text: str) -> str:
+    """XML attribute quoting, imported when an FMU is generated: xml.sax.saxutils pulls in
+    urllib and ssl (~15 ms), which every process that only locates the built FMU (the run, the
+    recorder process) would pay otherwise."""
+    from xml.sax import saxutils
+
+    return saxutils.quoteattr(text)
+
 
 MODEL_IDENTIFIER = "railcosim_vehicle"
 MODEL_NAME = "railcosim 25-DOF passenger vehicle"
