@@ -106,8 +106,53 @@ class RecordingStats:
     recorder_cpu_s: float | None
 
 
+class StartedRecorder:
+    """A recorder process started before its `Recorder` (`Recorder.start_process`): its imports
+    run while the run sets itself up instead of during its first steps (measured ~0.25 s of CPU,
+    which on 2 cores otherwise competes with the stepping). `Recorder(..., started=this)` takes it
+    over; `cancel()` stops it and removes the `.part` file it was given (a run that fails before
+    its first step writes nothing)."""
+
+    def __init__(self, path: Path, ring_slots: int = DEFAULT_SLOTS) -> None:
+        self.path = Path(path)
+        self.part_path = _part_path(self.path)
+        missing = [d for d in (self.path.parent, *self.path.parent.parents) if not d.exists()]
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._made_dirs = missing  # deepest first: removed again by cancel() if still empty
+        file = open(self.part_path, "wb")  # noqa: SIM115 (the process owns and closes it)
+        self.engine: RecorderProcess | None = RecorderProcess(file, None, ring_slots)
+
+    def take(self) -> RecorderProcess:
+        if self.engine is None:
+            raise RuntimeError("this recorder process was taken or cancelled already")
+        engine, self.engine = self.engine, None
+        return engine
+
+    def cancel(self) -> None:
+        """Stop the process and remove what it was given; nothing once a Recorder took it."""
+        if self.engine is None:
+            return
+        self.take().abandon()
+        self.part_path.unlink(missing_ok=True)
+        for d in self._made_dirs:
+            try:
+                d.rmdir()
+            except OSError:  # not empty (someone else's) or gone
+                break
+
+
+def _part_path(path: Path) -> Path:
+    return path.with_suffix(path.suffix + ".part")
+
+
 class Recorder:
     """Writes one run to one MCAP file. Use as a context manager or call `close()`."""
+
+    @staticmethod
+    def start_process(path: Path, ring_slots: int = DEFAULT_SLOTS) -> StartedRecorder | None:
+        """Start the recorder process for `path` ahead of the Recorder (None where recordings
+        are written in this process: not POSIX)."""
+        return StartedRecorder(path, ring_slots) if os.name == "posix" else None
 
     def __init__(
         self,
@@ -127,6 +172,7 @@ class Recorder:
         process: bool = True,
         ring_slots: int = DEFAULT_SLOTS,
         live_port: int | None = None,
+        started: StartedRecorder | None = None,
     ) -> None:
         """`index_calculator` defaults to one built from scenario run.communication_step_s and
         run.speed_kmh (static wheel loads from the first step). `motion_scale` exaggerates the
@@ -135,14 +181,17 @@ class Recorder:
         Where the work runs: `process=True` (default) in a recorder process fed through a ring of
         `ring_slots` steps; `process=False` on a worker thread of this process; `background=False`
         all in the caller's thread (the file then grows exactly as the steps come).
-        `live_port`: also serve every message to Foxglove over its WebSocket protocol there."""
+        `live_port`: also serve every message to Foxglove over its WebSocket protocol there.
+        `started`: the recorder process `start_process(path)` started for this recording."""
         self.path = Path(path)
-        self.part_path = self.path.with_suffix(self.path.suffix + ".part")
+        self.part_path = _part_path(self.path)
+        if started is not None and started.path != self.path:
+            raise ValueError(f"the recorder process was started for {started.path}, not {self.path}")
         self.indices = index_calculator or _default_index_calculator(scenario)
         if len(wheelset_x_m) != 4:
             raise ValueError(f"need 4 wheelset positions, got {list(wheelset_x_m)}")
         # the recorder process needs POSIX descriptor passing; elsewhere the thread does the work
-        use_process = background and process and os.name == "posix"
+        use_process = started is not None or (background and process and os.name == "posix")
         config = RunConfig(
             library=f"railcosim/{package_version()} {LIBRARY_IDENTIFIER}",
             metadata=(("scenario", json_metadata(scenario)), ("modal", json_metadata(modal)),
@@ -157,10 +206,13 @@ class Recorder:
         self._cosim_keys: frozenset[str] | None = None
         self._report: RunReport | None = None
 
+        if started is not None:
+            self._engine: McapRun | RecorderProcess = started.take()
+            self._engine.configure(config)
+            return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         file = open(self.part_path, "wb")  # noqa: SIM115 (the engine owns and closes it)
-        self._engine: McapRun | RecorderProcess = (
-            RecorderProcess(file, config, ring_slots) if use_process else McapRun(file, config))
+        self._engine = RecorderProcess(file, config, ring_slots) if use_process else McapRun(file, config)
 
     @property
     def fast_append(self) -> bool:

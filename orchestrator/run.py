@@ -156,6 +156,8 @@ def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[
     if scenario.coupling == "monolithic" or options.transport == "direct":
         yield InProcessContact(TrackModel.from_config(track_config)), None
         return
+    import zenoh
+
     from track_service.client import TrackClient, TrackServiceError
     from track_service.zenoh_config import build_config, open_session
 
@@ -163,14 +165,18 @@ def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[
     if options.connect or options.zenoh_config:
         config = build_config(listen=None, connect=list(options.connect) or None,
                               config_file=options.zenoh_config)
-        with (open_session(config) as session,
+        where = ", ".join(options.connect) or str(options.zenoh_config)
+        try:
+            opened = open_session(config)
+        except zenoh.ZError as exc:  # e.g. nothing listens at a --connect endpoint
+            raise CommandError(f"track service at {where}: cannot open a Zenoh session: {exc}") from None
+        with (opened as session,
               TrackClient(session, run_id, timeout_s,
                           busy_wait=busy_waits(scenario.run["busy_wait"], record)) as client):
             try:
                 client.wait_until_alive(timeout_s)
                 client.configure(track_config)
             except TrackServiceError as exc:
-                where = ", ".join(options.connect) or str(options.zenoh_config)
                 raise CommandError(f"track service at {where}: {exc}") from None
             yield client, session
         return
@@ -252,11 +258,7 @@ def _summary_peaks(peak: np.ndarray) -> dict[str, dict[str, float]]:
 
 def execute(options: RunOptions) -> RunResult:
     """Run a scenario; errors before the first step raise CommandError and write nothing."""
-    from orchestrator.interface_check import InterfaceError, require_vehicle_interface
     from orchestrator.recording import Recorder
-    from track_service.client import TrackServiceError, TrackServiceTimeout
-    from vehicle_fmu.build import build_fmu
-    from vehicle_fmu.modal import modal_analysis
 
     try:
         scenario = load_scenario(options.scenario, options.overrides)
@@ -266,6 +268,23 @@ def execute(options: RunOptions) -> RunResult:
     if options.live_port is not None and not record:
         raise CommandError("--live serves what is recorded: it cannot be combined with --no-record")
     out = resolve_output(scenario, options) if record else None
+    # the recorder process starts now and imports while the run sets itself up (StartedRecorder)
+    recorder_start = Recorder.start_process(out) if out is not None else None
+    try:
+        return _run_scenario(scenario, options, record, out, recorder_start)
+    finally:
+        if recorder_start is not None:
+            recorder_start.cancel()  # nothing to do once the run's Recorder took it over
+
+
+def _run_scenario(scenario: Scenario, options: RunOptions, record: bool, out: Path | None,
+                  recorder_start: Any) -> RunResult:
+    from orchestrator.interface_check import InterfaceError, require_vehicle_interface
+    from orchestrator.recording import Recorder
+    from track_service.client import TrackServiceError, TrackServiceTimeout
+    from vehicle_fmu.build import build_fmu
+    from vehicle_fmu.modal import modal_analysis
+
     if scenario.vehicle_fmu:
         try:
             require_vehicle_interface(scenario.vehicle_fmu)
@@ -296,7 +315,7 @@ def execute(options: RunOptions) -> RunResult:
             recorder = Recorder(out, scenario=scenario.data, modal=modal,
                                 versions=versions(fmu_path),
                                 wheelset_x_m=wheelset_positions_m(params),
-                                live_port=options.live_port) if out else None
+                                live_port=options.live_port, started=recorder_start) if out else None
             result = RunResult(scenario, out, 0, n_steps, "completed")
             book = _StepBook(scenario, u0, result, progress, recorder, live)
             loop_start = time.perf_counter()

@@ -270,3 +270,35 @@ def test_plugin_network_serves_exactly_the_direct_model(railcosim_network) -> No
     direct = model.evaluate(0, 0.0, 1e-3, displacement, velocity)
     for name, value in direct.array_fields().items():
         np.testing.assert_array_equal(getattr(remote, name), value)
+
+
+def _recorder_children() -> list[int]:
+    """Live recorder processes started by this process."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            cmdline = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == os.getpid() and b"orchestrator.recorder_process" in cmdline and " Z " not in stat:
+            pids.append(int(entry.name))
+    return pids
+
+
+@pytest.mark.integration
+def test_a_run_failing_in_its_set_up_leaves_no_file_and_no_recorder_process(tmp_path: Path) -> None:
+    # the recorder process is started before the set-up (its imports overlap it): a failure
+    # there must take it down and remove what it was given, the directory made for it too
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # nothing listens there once closed
+    out = tmp_path / "new-dir" / "never.mcap"
+    with pytest.raises(CommandError, match="track service at"):
+        execute(RunOptions("default", ["run.service_timeout_s=0.5"], out=out, progress=False,
+                           connect=[f"tcp/127.0.0.1:{port}"]))
+    assert not list(tmp_path.iterdir())
+    assert _recorder_children() == []
