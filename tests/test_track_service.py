@@ -230,6 +230,10 @@ def test_second_run_is_never_answered_with_the_first_runs_data(session: zenoh.Se
                 assert not np.array_equal(results["run-a"].rail_offset, results["run-b"].rail_offset)
         for client in clients.values():
             client.close()
+    # the monitors' callbacks run on zenoh-python's callback thread, behind the exchange
+    deadline = time.monotonic() + TIMEOUT_S
+    while any(len(m) < 20 for m in seen.values()) and time.monotonic() < deadline:
+        time.sleep(0.01)
     for sub in monitors:
         sub.undeclare()
     for run, messages in seen.items():

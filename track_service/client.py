@@ -13,7 +13,7 @@ import zenoh
 
 from track_service import keys
 from track_service import protocol as p
-from track_service.inbox import Inbox
+from track_service.inbox import Inbox, raise_noted_interrupt
 from track_service.result import ContactResult
 from track_service.zenoh_config import has_matching
 
@@ -183,8 +183,9 @@ class TrackClient:
             step, time_ns, end_time_ns, self._seq, displacement, velocity
         )  # raises on non-finite or mis-shaped input, before anything is sent
         t0 = time.perf_counter()
-        self._pub.put(payload)
+        self._pub.put(payload)  # with the service in this process, it answers inside the put
         self._pending = (step, time_ns, end_time_ns, self._seq, t0)
+        raise_noted_interrupt()
 
     def receive(self) -> ContactResult:
         """The second half of `contact`: wait for the reply to the request `send` published."""

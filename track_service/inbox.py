@@ -17,6 +17,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 import zenoh
 
@@ -29,6 +30,36 @@ CHANNEL_CAPACITY = 64
 # two steps of a run, even a slow one (~1 ms), short enough that a service left alone stops using
 # a core at once.
 DEFAULT_BUSY_WAIT_S = 0.02
+
+
+def on_delivering_thread(callback: Callable[[zenoh.Sample], Any]) -> Any:
+    """`callback` as a subscriber handler that runs on the thread delivering the sample (Zenoh's
+    network thread; within one session, the publisher's own, inside its `put`) instead of on
+    the Python thread behind a channel that zenoh-python (1.10 here) puts plain callables on: one
+    thread hand-off less per message. Measured with the track service in the run's process: 226–260 µs
+    per exchange against 262–489 (the hand-off between two threads, bimodal on 2 CPUs). Older
+    zenoh-python without the option: the callable as it is."""
+    try:
+        return zenoh.handlers.Callback(callback, indirect=False)
+    except (AttributeError, TypeError):
+        return callback
+
+
+class _Interrupt:
+    pending = False
+
+
+def note_interrupt() -> None:
+    """A Ctrl-C caught in a callback that `on_delivering_thread` ran inside this process's own
+    `put` (the track service on the run's session): Zenoh would swallow it there and the run
+    would wait for a reply that never comes; `raise_noted_interrupt` raises it after the put."""
+    _Interrupt.pending = True
+
+
+def raise_noted_interrupt() -> None:
+    if _Interrupt.pending:
+        _Interrupt.pending = False
+        raise KeyboardInterrupt
 
 
 class Inbox:
@@ -45,7 +76,7 @@ class Inbox:
             # the C queue's put as the callback: no Python code of ours on Zenoh's thread
             # (measured ~20 µs per message less than a Python callback setting an Event)
             self._queue: queue.SimpleQueue[zenoh.Sample] = queue.SimpleQueue()
-            self._sub = session.declare_subscriber(key_expr, self._queue.put)
+            self._sub = session.declare_subscriber(key_expr, on_delivering_thread(self._queue.put))
 
     def get(self, deadline: float) -> zenoh.Sample | None:
         """The next sample, or None once `time.perf_counter()` reaches `deadline`."""

@@ -25,7 +25,7 @@ import zenoh
 
 from track_service import keys
 from track_service import protocol as p
-from track_service.inbox import BusyServer
+from track_service.inbox import BusyServer, note_interrupt, on_delivering_thread
 from track_service.result import ARRAY_FIELDS, FIELD_SLICES, ContactResult
 from track_service.zenoh_config import MatchingFlag, has_matching
 
@@ -188,7 +188,7 @@ class TrackService:
                 key = keys.contact_request_key(run)
                 self._declared.append(
                     BusyServer(session, key, self._on_contact_request, busy_wait_s) if busy_wait_s > 0
-                    else session.declare_subscriber(key, self._on_contact_request)
+                    else session.declare_subscriber(key, on_delivering_thread(self._on_contact_request))
                 )
                 self._declared.append(
                     session.declare_queryable(keys.configure_key(run), self._on_configure, complete=True)
@@ -328,6 +328,12 @@ class TrackService:
     # ------------------------------------------------------------ contact (pub/sub)
 
     def _on_contact_request(self, sample: zenoh.Sample) -> None:
+        try:
+            self._answer_request(sample)
+        except KeyboardInterrupt:  # run inside the run's own put (one process): hand it back
+            note_interrupt()
+
+    def _answer_request(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
         run = self._by_request_key.get(key)  # a copy-on-write dict: read without the lock
