@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import os
 import platform
 import sys
 import time
@@ -133,23 +132,9 @@ class _Progress:
             sys.stderr.write("\n")
 
 
-# A run that busy-waits for a service in another process keeps its core; the recorder process
-# needs one too. Measured on 2 CPUs (docs/protocol.md, "Waiting for the other side"): a recorded
-# run gains nothing by busy-waiting there (wall 1.38–1.52 s against 1.33–1.44 s blocking), an
-# unrecorded one ~30 %.
-BUSY_WAIT_MIN_CPUS_WHEN_RECORDING = 4
-
-
-def busy_waits(setting: str, record: bool) -> bool:
-    """Whether the run busy-waits for the track service's replies (`run.busy_wait`)."""
-    if setting != "auto":
-        return setting == "always"
-    return not record or len(os.sched_getaffinity(0)) >= BUSY_WAIT_MIN_CPUS_WHEN_RECORDING
-
-
 @contextlib.contextmanager
 def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[str, Any],
-                    run_id: str, record: bool) -> Iterator[Any]:
+                    run_id: str) -> Iterator[Any]:
     """The track side: in-process model, an in-process service over Zenoh, or a remote one."""
     from track_service.model import TrackModel
 
@@ -172,7 +157,7 @@ def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[
             raise CommandError(f"track service at {where}: cannot open a Zenoh session: {exc}") from None
         with (opened as session,
               TrackClient(session, run_id, timeout_s,
-                          busy_wait=busy_waits(scenario.run["busy_wait"], record)) as client):
+                          busy_wait=scenario.run["busy_wait"]) as client):
             try:
                 client.wait_until_alive(timeout_s)
                 client.configure(track_config)
@@ -271,13 +256,13 @@ def execute(options: RunOptions) -> RunResult:
     # the recorder process starts now and imports while the run sets itself up (StartedRecorder)
     recorder_start = Recorder.start_process(out) if out is not None else None
     try:
-        return _run_scenario(scenario, options, record, out, recorder_start)
+        return _run_scenario(scenario, options, out, recorder_start)
     finally:
         if recorder_start is not None:
             recorder_start.cancel()  # nothing to do once the run's Recorder took it over
 
 
-def _run_scenario(scenario: Scenario, options: RunOptions, record: bool, out: Path | None,
+def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None,
                   recorder_start: Any) -> RunResult:
     from orchestrator.interface_check import InterfaceError, require_vehicle_interface
     from orchestrator.recording import Recorder
@@ -309,7 +294,7 @@ def _run_scenario(scenario: Scenario, options: RunOptions, record: bool, out: Pa
         except VehicleFMUError as exc:
             raise CommandError(f"vehicle FMU: {exc}") from None
         modal = modal_analysis(M, C, K).to_json()
-        with _contact_source(scenario, options, track_config, run_id, record) as (source, session):
+        with _contact_source(scenario, options, track_config, run_id) as (source, session):
             sim, u0 = make_simulator(scenario, fmu, source, M, C, K, gravity)
             live = _StatePublisher(session, run_id) if session is not None else None
             recorder = Recorder(out, scenario=scenario.data, modal=modal,

@@ -23,7 +23,6 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 COUPLINGS = ("newmark", "explicit", "iterative", "monolithic")
-BUSY_WAITS = ("auto", "always", "never")
 # Irregularities fade in over this length ahead of the front wheelset, so a run starts in static
 # equilibrium on undisturbed track and meets the irregularity without a jump (docs/scenarios.md).
 DEFAULT_LEAD_IN_M = 10.0
@@ -41,8 +40,8 @@ _RUN_KEYS: dict[str, tuple[type, Any, Any, str]] = {
     "iterations_max": (int, 20, lambda x: 1 <= x <= 1000, "be an integer in [1, 1000]"),
     "tolerance_N": (float, 1.0, lambda x: x > 0, "be positive"),
     "service_timeout_s": (float, 5.0, lambda x: 0 < x <= 3600, "be in (0, 3600] s"),
-    # wait for a track service in another process by busy-waiting (orchestrator.run.busy_waits)
-    "busy_wait": (str, "auto", lambda x: x in BUSY_WAITS, "be one of " + ", ".join(BUSY_WAITS)),
+    # wait for a track service in another process by busy-waiting (track_service/inbox.py)
+    "busy_wait": (bool, True, lambda x: True, ""),
 }
 _OUTPUT_KEYS: dict[str, tuple[type, Any, Any, str]] = {
     "path": (str, "", lambda x: True, ""),

@@ -65,7 +65,7 @@ def test_track_service_in_another_process_gives_the_in_process_run(in_process: P
     out = tmp_path / "two-process.mcap"
     # both sides busy-waiting (the service does by default); the router test below has the run block
     with _process([sys.executable, "-m", "track_service", "--listen", endpoint], "listening"):
-        result = execute(RunOptions("mode4-bogie-roll", [*OVERRIDES, "run.busy_wait=always"],
+        result = execute(RunOptions("mode4-bogie-roll", [*OVERRIDES, "run.busy_wait=true"],
                                     out=out, connect=[endpoint], progress=False))
     assert result.ok, result.message
     _same_run(in_process, out)
@@ -78,7 +78,7 @@ def test_through_a_router_in_this_process_gives_the_in_process_run(in_process: P
     with _process([sys.executable, "-m", "orchestrator", "router", "--listen", endpoint], "routing"), \
          _process([sys.executable, "-m", "track_service", "--listen", f"tcp/127.0.0.1:{_free_port()}",
                    "--connect", endpoint], "listening"):
-        result = execute(RunOptions("mode4-bogie-roll", [*OVERRIDES, "run.busy_wait=never"],
+        result = execute(RunOptions("mode4-bogie-roll", [*OVERRIDES, "run.busy_wait=false"],
                                     out=out, connect=[endpoint], progress=False))
     assert result.ok, result.message
     _same_run(in_process, out)

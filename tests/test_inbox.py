@@ -102,13 +102,3 @@ def test_components_default_to_the_low_latency_transport_unless_configured(tmp_p
     assert json.loads(config.get_json("transport/unicast/lowlatency")) is False
     assert json.loads(config.get_json("transport/unicast/qos/enabled")) is True
 
-
-def test_a_run_busy_waits_unless_told_not_to_or_the_recorder_would_lose_its_core(monkeypatch) -> None:
-    from orchestrator import run
-
-    assert run.busy_waits("always", record=True) and not run.busy_waits("never", record=False)
-    assert run.busy_waits("auto", record=False)  # nothing else needs a core
-    monkeypatch.setattr(run.os, "sched_getaffinity", lambda pid: {0, 1})
-    assert not run.busy_waits("auto", record=True)  # two CPUs: run, service, recorder
-    monkeypatch.setattr(run.os, "sched_getaffinity", lambda pid: set(range(8)))
-    assert run.busy_waits("auto", record=True)
