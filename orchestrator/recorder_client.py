@@ -10,10 +10,13 @@ ring header; for a death as soon as the ring is full) and by every later call.
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
+import signal
 import subprocess
 import sys
 import time
+import warnings
 import weakref
 from collections.abc import Mapping
 from multiprocessing.connection import Connection
@@ -57,6 +60,71 @@ def _child_env() -> dict[str, str]:
     return env
 
 
+def start_method() -> str:
+    """How the recorder process starts: "fork" (Linux; RAILCOSIM_RECORDER_START=spawn to
+    change it) or "spawn" (a fresh interpreter that imports numpy, mcap and the recorder:
+    ~0.25 s of CPU, which on 2 cores competes with the run; docs/recording.md)."""
+    wanted = os.environ.get("RAILCOSIM_RECORDER_START", "fork")
+    if wanted not in ("fork", "spawn"):
+        raise ValueError(f"RAILCOSIM_RECORDER_START must be fork or spawn, got {wanted!r}")
+    return "fork" if wanted == "fork" and sys.platform == "linux" else "spawn"
+
+
+class ForkedProcess:
+    """The parent's handle on a forked recorder process: what is used of `subprocess.Popen`."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.returncode: int | None = None
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.returncode is None:
+            pid, status = os.waitpid(self.pid, 0 if deadline is None else os.WNOHANG)
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+            elif deadline is not None and time.monotonic() >= deadline:
+                raise subprocess.TimeoutExpired(f"recorder process {self.pid}", timeout or 0.0)
+            else:
+                time.sleep(0.001)
+        return self.returncode
+
+    def kill(self) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(self.pid, signal.SIGKILL)
+
+
+def fork_recorder(fds: tuple[int, ...], n_slots: int) -> ForkedProcess:
+    """The recorder process as a fork of this one: it has numpy, mcap and the recorder's code
+    loaded already (the run imported them), so it starts at once. The child runs nothing of the
+    parent's but the recorder: the parent's objects are frozen out of its garbage collection
+    (a Zenoh session of the parent's must never be finalised there), every descriptor but its
+    four is closed (the parent's sockets, the other ends of its own pipes), and it leaves by
+    `os._exit`, never back into the parent's code."""
+    with warnings.catch_warnings():  # 3.12+: "multi-threaded, fork() may deadlock": the child
+        warnings.simplefilter("ignore", DeprecationWarning)  # takes no lock of those threads
+        pid = os.fork()
+    if pid:
+        return ForkedProcess(pid)
+    code = 1
+    try:
+        gc.freeze()
+        os.setsid()  # a session of its own, as when spawned: a terminal's Ctrl-C is not for it
+        devnull = os.open(os.devnull, os.O_RDWR)
+        os.dup2(devnull, 0)
+        os.dup2(devnull, 1)
+        low = 3
+        for fd in sorted(fds):
+            os.closerange(low, fd)
+            low = fd + 1
+        os.closerange(low, 1 << 20)
+        from orchestrator import recorder_process
+
+        code = recorder_process.main([*map(str, fds), str(n_slots)])
+    finally:
+        os._exit(code)
+
+
 def _hang_up(ctrl: Connection, reply: Connection) -> None:
     # an unclosed Recorder: EOF tells the process to finish what it has as a .part file
     ctrl.close()
@@ -83,11 +151,12 @@ class RecorderProcess:
             # SIGINT too); it ends when the run closes the recording or goes away
             # -P (3.11+): not the current directory first on sys.path, so the child imports the
             # orchestrator this process runs (_child_env), not one that happens to be there
-            self._proc = subprocess.Popen(
-                [sys.executable, *(["-P"] if sys.version_info >= (3, 11) else []), "-m",
-                 "orchestrator.recorder_process", *map(str, fds), str(n_slots)],
-                pass_fds=fds, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                env=_child_env(), start_new_session=True)
+            self._proc: subprocess.Popen[bytes] | ForkedProcess = (
+                fork_recorder(fds, n_slots) if start_method() == "fork" else subprocess.Popen(
+                    [sys.executable, *(["-P"] if sys.version_info >= (3, 11) else []), "-m",
+                     "orchestrator.recorder_process", *map(str, fds), str(n_slots)],
+                    pass_fds=fds, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                    env=_child_env(), start_new_session=True))
         except BaseException:
             for fd in (ctrl_w, reply_r):
                 os.close(fd)
