@@ -127,6 +127,17 @@ class StepRecord:
     outputs: np.ndarray  # (75,) FMU outputs at t_n
     contact: ContactResult  # contact at t_n for that state
     cosim: dict[str, float] = field(default_factory=dict)
+    # (contact force, force the FMU assumed) at t_n: the interface residual, left to `complete`
+    residual_of: tuple[np.ndarray, np.ndarray] | None = None
+
+    def complete(self) -> StepRecord:
+        """Fill in what was left for later (the interface residual): the run calls it when it
+        books the step, while the next contact is being computed, not on the critical path."""
+        if self.residual_of is not None:
+            force, assumed = self.residual_of
+            self.cosim["interface_residual"] = float(np.abs(force - assumed).max())
+            self.residual_of = None
+        return self
 
 
 class CoSimulation:
@@ -185,11 +196,16 @@ class CoSimulation:
         end_ns = t_ns + self.step_ns
         # the outputs at t_n: those the previous step ended with (the FMU has not moved since)
         start = self._end if self._end is not None else self.fmu.outputs().copy()
-        check_state(start, n, t_ns)
         t0 = time.perf_counter()
         ask = self._next is None  # iterative: the contact at t_n is the previous step's accepted end
         if ask:
-            self.source.send(n, t_ns, end_ns, *wheelset_kinematics(start))
+            try:
+                self.source.send(n, t_ns, end_ns, *wheelset_kinematics(start))
+            except Exception:  # a state the request refuses (non-finite): say that it diverged
+                check_state(start, n, t_ns)
+                raise
+        # checked while the contact is computed: a diverged state raises before it is used
+        check_state(start, n, t_ns)
         self._settle_prediction()
         if meanwhile is not None:
             meanwhile()
@@ -197,8 +213,10 @@ class CoSimulation:
         rtt_s = time.perf_counter() - t0 if ask else 0.0
         self._next = None
         # interface residual of the previous step: its contact at t_n against what the FMU assumed
-        residual = (float(np.abs(contact.generalized_force - self._predicted_end).max())
-                    if self._predicted_end is not None else 0.0)
+        # (computed when the step is booked: StepRecord.complete)
+        residual_of = (None if self._predicted_end is None
+                       else (contact.generalized_force, self._predicted_end))
+        residual = 0.0
         # rail at the step start = what the previous exchange gave as its end
         rail_start = self._rail_start
         if rail_start is None:
@@ -220,6 +238,7 @@ class CoSimulation:
                 break
             predicted = self._predicted(contact, ku, cv, start, end, rail_start)
             after = self.source.contact(n + 1, end_ns, end_ns + self.step_ns, *wheelset_kinematics(end))
+            residual_of = None
             residual = float(np.abs(after.generalized_force - predicted).max())
             if residual <= self.tolerance_N or iterations >= self.iterations_max:
                 self._next = after
@@ -235,7 +254,7 @@ class CoSimulation:
         return StepRecord(n, t_ns, start, contact, {
             "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": fmu_s / iterations * 1e6,
             "interface_residual": residual, "iterations": iterations,
-        })
+        }, residual_of)
 
     def _save_state(self) -> object:
         self.fmu.free_state(self._state)

@@ -222,6 +222,7 @@ class _StepBook:
         rec, self.pending = self.pending, None
         if rec is None:
             return
+        rec.complete()
         if self._live is not None:
             self._live.publish(rec.step, rec.time_ns, rec.outputs)
         np.maximum(self.peak, np.abs(rec.outputs[: v.N_DOF] - self._u0), out=self.peak)
