@@ -101,6 +101,9 @@ def fork_recorder(fds: tuple[int, ...], n_slots: int) -> ForkedProcess:
     (a Zenoh session of the parent's must never be finalised there), every descriptor but its
     four is closed (the parent's sockets, the other ends of its own pipes), and it leaves by
     `os._exit`, never back into the parent's code."""
+    for stream in (sys.stdout, sys.stderr):  # nothing buffered here is written twice
+        with contextlib.suppress(Exception):
+            stream.flush()
     with warnings.catch_warnings():  # 3.12+: "multi-threaded, fork() may deadlock": the child
         warnings.simplefilter("ignore", DeprecationWarning)  # takes no lock of those threads
         pid = os.fork()
@@ -109,6 +112,10 @@ def fork_recorder(fds: tuple[int, ...], n_slots: int) -> ForkedProcess:
     code = 1
     try:
         gc.freeze()
+        for sig in signal.valid_signals():  # the parent's Python handlers are not the recorder's
+            with contextlib.suppress(OSError, ValueError, TypeError):
+                if callable(signal.getsignal(sig)):
+                    signal.signal(sig, signal.SIG_DFL)
         os.setsid()  # a session of its own, as when spawned: a terminal's Ctrl-C is not for it
         devnull = os.open(os.devnull, os.O_RDWR)
         os.dup2(devnull, 0)

@@ -70,6 +70,30 @@ def test_process_and_in_process_write_the_same_file_content(tmp_path: Path) -> N
     assert stats.recorder_peak_rss_mb is not None and stats.recorder_peak_rss_mb > 0
 
 
+def test_a_forked_and_a_spawned_recorder_process_write_the_same_file_content(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # the fork must hold none of this process's other descriptors: a pipe's write end kept
+    # open in the child would keep its reader from ever seeing EOF
+    read_end, write_end = os.pipe()
+    got = {}
+    try:
+        for start in ("fork", "spawn"):
+            monkeypatch.setenv("RAILCOSIM_RECORDER_START", start)
+            rec = new_recorder(tmp_path / f"{start}.mcap")
+            record(rec, range(120))
+            pid = rec.recorder_pid
+            assert pid is not None and pid != os.getpid()
+            held = {os.readlink(f"/proc/{pid}/fd/{fd}") for fd in os.listdir(f"/proc/{pid}/fd")}
+            assert os.readlink(f"/proc/self/fd/{write_end}") not in held
+            rec.close({"status": "completed"})
+            got[start] = (messages(tmp_path / f"{start}.mcap"),
+                          read_json_metadata(tmp_path / f"{start}.mcap"))
+    finally:
+        os.close(read_end)
+        os.close(write_end)
+    assert got["fork"] == got["spawn"] and len(got["fork"][0]) == 120 * N_TOPICS
+
+
 def test_a_full_ring_makes_record_step_wait_and_loses_nothing(tmp_path: Path) -> None:
     rec = new_recorder(tmp_path / "small.mcap", ring_slots=2)
     record(rec, range(300))  # far faster than the recorder: the ring is full most of the time
