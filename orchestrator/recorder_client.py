@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 import warnings
 import weakref
@@ -61,13 +62,16 @@ def _child_env() -> dict[str, str]:
 
 
 def start_method() -> str:
-    """How the recorder process starts: "fork" (Linux; RAILCOSIM_RECORDER_START=spawn to
-    change it) or "spawn" (a fresh interpreter that imports numpy, mcap and the recorder:
-    ~0.25 s of CPU, which on 2 cores competes with the run; docs/recording.md)."""
+    """How the recorder process starts: "fork" (Linux, from the main thread;
+    RAILCOSIM_RECORDER_START=spawn to change it) or "spawn" (a fresh interpreter that imports
+    numpy, mcap and the recorder: ~0.25 s of CPU, which on 2 cores competes with the run;
+    docs/recording.md). A run on another thread (a Dask worker's task thread) spawns: the
+    threads of such a host (its event loop, its monitors) are not ours to vouch for."""
     wanted = os.environ.get("RAILCOSIM_RECORDER_START", "fork")
     if wanted not in ("fork", "spawn"):
         raise ValueError(f"RAILCOSIM_RECORDER_START must be fork or spawn, got {wanted!r}")
-    return "fork" if wanted == "fork" and sys.platform == "linux" else "spawn"
+    forkable = sys.platform == "linux" and threading.current_thread() is threading.main_thread()
+    return "fork" if wanted == "fork" and forkable else "spawn"
 
 
 class ForkedProcess:
