@@ -143,12 +143,11 @@ def _hang_up(ctrl: Connection, reply: Connection) -> None:
 
 
 class RecorderProcess:
-    """Starts the recorder process on `file` (an open `.part` file, handed over and closed here).
-    Without `config` the process starts (its imports, ~0.25 s of CPU) and waits for `configure`:
-    a run starts it before its own set-up, so that the two overlap."""
+    """Starts the recorder process on `file` (an open `.part` file, handed over and closed here);
+    it waits for `configure` before it writes anything, so a run can start it before its own
+    set-up (recording.StartedRecorder)."""
 
-    def __init__(self, file: BinaryIO, config: RunConfig | None = None,
-                 n_slots: int = DEFAULT_SLOTS) -> None:
+    def __init__(self, file: BinaryIO, n_slots: int = DEFAULT_SLOTS) -> None:
         self._ring = RingWriter(n_slots)
         ctrl_r, ctrl_w = os.pipe()
         # the config (its IndexCalculator's windows: ~100 kB at 5 ms steps) fits the pipe, so
@@ -191,8 +190,6 @@ class RecorderProcess:
         self._ready: dict[str, Any] | None = None
         self._start_deadline = time.monotonic() + START_TIMEOUT_S
         self._configured = False
-        if config is not None:
-            self.configure(config)
 
     def configure(self, config: RunConfig) -> None:
         """Send the run's configuration, once (the process writes nothing before it)."""

@@ -107,11 +107,13 @@ class RecordingStats:
 
 
 class StartedRecorder:
-    """A recorder process started before its `Recorder` (`Recorder.start_process`): its imports
-    run while the run sets itself up instead of during its first steps (measured ~0.25 s of CPU,
-    which on 2 cores otherwise competes with the stepping). `Recorder(..., started=this)` takes it
-    over; `cancel()` stops it and removes the `.part` file it was given (a run that fails before
-    its first step writes nothing)."""
+    """A recorder process and its `.part` file, made before the `Recorder` that configures it.
+    A run makes it first (`Recorder.start_process`), before its FMU, modal analysis and Zenoh
+    session: forked, the child then inherits no Zenoh threads (in a command-line run); spawned,
+    its imports (~0.25 s of CPU) overlap the set-up instead of the first steps. `Recorder(...,
+    started=this)` takes it over (a Recorder without one makes its own); `cancel()` stops it and
+    removes the `.part` file and the directories made for it (a run that fails before its first
+    step writes nothing)."""
 
     def __init__(self, path: Path, ring_slots: int = DEFAULT_SLOTS) -> None:
         self.path = Path(path)
@@ -120,7 +122,7 @@ class StartedRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._made_dirs = missing  # deepest first: removed again by cancel() if still empty
         file = open(self.part_path, "wb")  # noqa: SIM115 (the process owns and closes it)
-        self.engine: RecorderProcess | None = RecorderProcess(file, None, ring_slots)
+        self.engine: RecorderProcess | None = RecorderProcess(file, ring_slots)
 
     def take(self) -> RecorderProcess:
         if self.engine is None:
@@ -206,13 +208,14 @@ class Recorder:
         self._cosim_keys: frozenset[str] | None = None
         self._report: RunReport | None = None
 
-        if started is not None:
-            self._engine: McapRun | RecorderProcess = started.take()
-            self._engine.configure(config)
-            return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        file = open(self.part_path, "wb")  # noqa: SIM115 (the engine owns and closes it)
-        self._engine = RecorderProcess(file, config, ring_slots) if use_process else McapRun(file, config)
+        if use_process:
+            process_engine = (started or StartedRecorder(self.path, ring_slots)).take()
+            process_engine.configure(config)
+            self._engine: McapRun | RecorderProcess = process_engine
+        else:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            file = open(self.part_path, "wb")  # noqa: SIM115 (the engine owns and closes it)
+            self._engine = McapRun(file, config)
 
     @property
     def fast_append(self) -> bool:

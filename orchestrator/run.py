@@ -10,7 +10,7 @@ import uuid
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,6 +21,9 @@ from orchestrator.scenario import Scenario, ScenarioError, load_scenario
 from orchestrator.version import package_version
 from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import VehicleFMU, VehicleFMUError
+
+if TYPE_CHECKING:
+    from orchestrator.recording import StartedRecorder
 
 BODIES = ("carbody", "bogie1", "bogie2", "wheelset1", "wheelset2", "wheelset3", "wheelset4")
 
@@ -254,7 +257,7 @@ def execute(options: RunOptions) -> RunResult:
     if options.live_port is not None and not record:
         raise CommandError("--live serves what is recorded: it cannot be combined with --no-record")
     out = resolve_output(scenario, options) if record else None
-    # the recorder process starts now and imports while the run sets itself up (StartedRecorder)
+    # the recorder process is made first, before the set-up (recording.StartedRecorder says why)
     recorder_start = Recorder.start_process(out) if out is not None else None
     try:
         return _run_scenario(scenario, options, out, recorder_start)
@@ -264,7 +267,7 @@ def execute(options: RunOptions) -> RunResult:
 
 
 def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None,
-                  recorder_start: Any) -> RunResult:
+                  recorder_start: StartedRecorder | None) -> RunResult:
     from orchestrator.interface_check import InterfaceError, require_vehicle_interface
     from orchestrator.recording import Recorder
     from track_service.client import TrackServiceError, TrackServiceTimeout
