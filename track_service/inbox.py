@@ -16,6 +16,7 @@ import os
 import queue
 import threading
 import time
+import types
 from collections.abc import Callable
 from typing import Any
 
@@ -36,27 +37,33 @@ def on_delivering_thread(callback: Callable[[zenoh.Sample], Any]) -> Any:
     """`callback` as a subscriber handler that runs on the thread delivering the sample (Zenoh's
     network thread; within one session, the publisher's own, inside its `put`) instead of on
     the Python thread behind a channel that zenoh-python (1.10 here) puts plain callables on: one
-    thread hand-off less per message. Measured with the track service in the run's process: 226–260 µs
-    per exchange against 262–489 (the hand-off between two threads, bimodal on 2 CPUs). Older
-    zenoh-python without the option: the callable as it is."""
+    thread hand-off less per message. Measured with the track service in the run's process:
+    226–260 µs per exchange against 262–489 (the hand-off between two threads, bimodal on 2 CPUs).
+
+    Run inside the publisher's `put`, a Python callback is where a Ctrl-C can land; Zenoh would
+    swallow it there (and the run wait for a reply that never comes), so it is kept for
+    `raise_noted_interrupt`, which the publisher calls after its `put`. A C callable (a queue's
+    put) runs no bytecode a signal could interrupt and is passed as it is. Older zenoh-python
+    without the option: the callable as it is."""
+    handler: Callable[[zenoh.Sample], Any] = callback
+    if not isinstance(callback, types.BuiltinFunctionType):
+        def handler(sample: zenoh.Sample) -> None:
+            try:
+                callback(sample)
+            except KeyboardInterrupt:
+                _Interrupt.pending = True
     try:
-        return zenoh.handlers.Callback(callback, indirect=False)
+        return zenoh.handlers.Callback(handler, indirect=False)
     except (AttributeError, TypeError):
         return callback
 
 
 class _Interrupt:
-    pending = False
-
-
-def note_interrupt() -> None:
-    """A Ctrl-C caught in a callback that `on_delivering_thread` ran inside this process's own
-    `put` (the track service on the run's session): Zenoh would swallow it there and the run
-    would wait for a reply that never comes; `raise_noted_interrupt` raises it after the put."""
-    _Interrupt.pending = True
+    pending = False  # a Ctrl-C caught in a callback `on_delivering_thread` ran
 
 
 def raise_noted_interrupt() -> None:
+    """Raise the Ctrl-C a delivering-thread callback caught inside this thread's `put`."""
     if _Interrupt.pending:
         _Interrupt.pending = False
         raise KeyboardInterrupt

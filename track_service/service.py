@@ -25,7 +25,7 @@ import zenoh
 
 from track_service import keys
 from track_service import protocol as p
-from track_service.inbox import BusyServer, note_interrupt, on_delivering_thread
+from track_service.inbox import BusyServer, on_delivering_thread
 from track_service.result import ARRAY_FIELDS, FIELD_SLICES, ContactResult
 from track_service.zenoh_config import MatchingFlag, has_matching
 
@@ -153,7 +153,8 @@ class TrackService:
     Runs inside the caller's process when given the caller's session, or alone in its own
     process (`python -m track_service`). `busy_wait_s` > 0: requests are taken by a thread that
     busy-waits that long after each one (for orchestrators in other processes: lower latency,
-    track_service/inbox.py); 0: Zenoh's thread answers them (for one in this process).
+    track_service/inbox.py); 0: the delivering thread answers them (for one in this process:
+    inside its own `put`, `inbox.on_delivering_thread`).
     """
 
     def __init__(
@@ -328,12 +329,6 @@ class TrackService:
     # ------------------------------------------------------------ contact (pub/sub)
 
     def _on_contact_request(self, sample: zenoh.Sample) -> None:
-        try:
-            self._answer_request(sample)
-        except KeyboardInterrupt:  # run inside the run's own put (one process): hand it back
-            note_interrupt()
-
-    def _answer_request(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
         run = self._by_request_key.get(key)  # a copy-on-write dict: read without the lock
