@@ -5,7 +5,8 @@
 `patterns`: get/queryable vs pub/sub ping-pong with the protocol's payload sizes (304-B request,
 2288-B reply), no decoding; pub/sub with both sides blocking, and busy-waiting as the exchange
 between processes does (track_service/inbox.py). `service`: the real TrackClient/TrackService
-exchange with a model that returns a precomputed result, i.e. transport + serialisation + checks, no physics.
+exchange with a model that returns a precomputed result, i.e. transport + serialisation +
+checks, no physics.
 Medians and percentiles are in µs; the first 10 % of each series is warm-up and is dropped.
 """
 
@@ -23,7 +24,7 @@ import zenoh
 
 from track_service import protocol as p
 from track_service.client import TrackClient
-from track_service.inbox import DEFAULT_BUSY_WAIT_S, BusyServer, Inbox
+from track_service.inbox import DEFAULT_BUSY_WAIT_S, BusyServer, Inbox, on_delivering_thread
 from track_service.result import ARRAY_FIELDS, ContactResult
 from track_service.service import TrackService
 from track_service.zenoh_config import build_config, has_matching, open_session
@@ -64,7 +65,7 @@ def _serve_patterns(session: zenoh.Session, busy_wait: bool) -> list[Any]:
     return [
         session.declare_queryable("bench/queryable", on_query, complete=True),
         *pubs.values(),
-        session.declare_subscriber("bench/request/blocking", on_request),
+        session.declare_subscriber("bench/request/blocking", on_delivering_thread(on_request)),
         # the far side of the busy-waiting pattern waits as the track service does
         *([BusyServer(session, "bench/request/busy", on_request, DEFAULT_BUSY_WAIT_S)] if busy_wait else []),
         session.liveliness().declare_token("bench/alive"),
