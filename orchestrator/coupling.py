@@ -151,7 +151,7 @@ class CoSimulation:
         self.step_ns, self.h = step_ns, step_ns * 1e-9
         self.iterations_max, self.tolerance_N = iterations_max, tolerance_N
         self._next: ContactResult | None = None  # contact at t_n already known (iterative)
-        self._predicted_end: np.ndarray | None = None  # force the FMU assumed for t_n
+        self._predicted_end: np.ndarray | None = None  # force the FMU assumed for t_n (not iterative)
         self._rail_start: tuple[np.ndarray, np.ndarray] | None = None  # rail (offset, rate) at t_n
         self._end: np.ndarray | None = None  # FMU outputs at the end of the last step (= t_n)
         # (contact, ku, cv, start, end, rail_start) of the step just done: see _settle_prediction
@@ -212,8 +212,9 @@ class CoSimulation:
         contact = self.source.receive() if ask else self._next
         rtt_s = time.perf_counter() - t0 if ask else 0.0
         self._next = None
-        # interface residual of the previous step: its contact at t_n against what the FMU assumed
-        # (computed when the step is booked: StepRecord.complete)
+        # interface residual of the previous step: its contact at t_n against what the FMU assumed,
+        # computed when the step is booked (StepRecord.complete); the iterative scheme's is that
+        # of its accepted iterate, below (it never has a prediction pending)
         residual_of = (None if self._predicted_end is None
                        else (contact.generalized_force, self._predicted_end))
         residual = 0.0
@@ -238,12 +239,9 @@ class CoSimulation:
                 break
             predicted = self._predicted(contact, ku, cv, start, end, rail_start)
             after = self.source.contact(n + 1, end_ns, end_ns + self.step_ns, *wheelset_kinematics(end))
-            residual_of = None
             residual = float(np.abs(after.generalized_force - predicted).max())
             if residual <= self.tolerance_N or iterations >= self.iterations_max:
                 self._next = after
-                # the residual recorded for the next step is that of this step's accepted iterate
-                self._predicted_end = predicted
                 break
             ku = 0.5 * (contact.stiffness_jacobian + after.stiffness_jacobian)
             cv = 0.5 * (contact.damping_jacobian + after.damping_jacobian)
