@@ -25,14 +25,17 @@ from typing import Protocol
 
 import numpy as np
 
-from track_service.protocol import ns_to_s
-from track_service.result import ContactResult
+from orchestrator import native_step
+from orchestrator.native_step import NativeReplyReader, NativeStep
+from track_service.protocol import ContactReplyReader, ns_to_s
+from track_service.result import FIELD_SLICES, ContactResult, ContactValues
 from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import VehicleFMU
 
 WS = slice(9, 25)  # wheelset DOFs in the 25-DOF order
 WS_RATE = slice(v.N_DOF + 9, v.N_DOF + 25)  # their velocities in the FMU outputs
 N_IN = v.INPUTS_PER_WHEELSET
+_FORCE = FIELD_SLICES["generalized_force"]  # in a contact buffer
 
 
 # A displacement beyond 1 m or 1 rad is far outside this small-rotation vehicle model: the run
@@ -58,7 +61,8 @@ def check_state(outputs: np.ndarray, step: int, time_ns: int) -> None:
 
 class ContactSource(Protocol):
     """Where contact comes from: the Zenoh `TrackClient`, or `InProcessContact`. `send` then
-    `receive` is `contact` in two halves, so that the master can work while the service computes."""
+    `receive` is `contact` in two halves, so that the master can work while the service computes;
+    `receive_values` is `receive` with the ContactResult made later (ContactValues)."""
 
     def contact(self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray,
                 velocity: np.ndarray) -> ContactResult: ...
@@ -67,6 +71,8 @@ class ContactSource(Protocol):
              velocity: np.ndarray) -> None: ...
 
     def receive(self) -> ContactResult: ...
+
+    def receive_values(self) -> ContactValues: ...
 
 
 class InProcessContact:
@@ -94,6 +100,9 @@ class InProcessContact:
             raise RuntimeError("receive() without send()")
         result, self._result = self._result, None
         return result
+
+    def receive_values(self) -> ContactValues:
+        return ContactValues.of(self.receive())
 
 
 def wheelset_kinematics(outputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -125,18 +134,28 @@ class StepRecord:
     step: int
     time_ns: int
     outputs: np.ndarray  # (75,) FMU outputs at t_n
-    contact: ContactResult  # contact at t_n for that state
+    # contact at t_n for that state: a ContactResult, or its values until `contact` is asked
+    contact_at_start: ContactResult | ContactValues
     cosim: dict[str, float] = field(default_factory=dict)
     # (contact force, force the FMU assumed) at t_n: the interface residual, left to `complete`
     residual_of: tuple[np.ndarray, np.ndarray] | None = None
 
+    @property
+    def contact(self) -> ContactResult:
+        held = self.contact_at_start
+        if isinstance(held, ContactValues):
+            held = self.contact_at_start = held.result()
+        return held
+
     def complete(self) -> StepRecord:
-        """Fill in what was left for later (the interface residual): the run calls it when it
-        books the step, while the next contact is being computed, not on the critical path."""
+        """Fill in what was left for later (the interface residual, the ContactResult): the run
+        calls it when it books the step, while the next contact is being computed, not on the
+        critical path."""
         if self.residual_of is not None:
             force, assumed = self.residual_of
             self.cosim["interface_residual"] = float(np.abs(force - assumed).max())
             self.residual_of = None
+        _ = self.contact
         return self
 
 
@@ -144,7 +163,10 @@ class CoSimulation:
     """Steps the FMU against a contact source with one of the partitioned schemes."""
 
     def __init__(self, fmu: VehicleFMU, source: ContactSource, scheme: str, step_ns: int,
-                 iterations_max: int = 20, tolerance_N: float = 1.0) -> None:
+                 iterations_max: int = 20, tolerance_N: float = 1.0, native: bool | None = None) -> None:
+        """`native`: the compiled per-step kernels (orchestrator/native_step.py) for the newmark and
+        explicit schemes and the reply read — True requires them, False runs the Python code,
+        None (default) uses them where they are built. Both give the same trajectory bit for bit."""
         if scheme not in ("newmark", "explicit", "iterative"):
             raise ValueError(f"unknown coupling scheme {scheme!r}")
         self.fmu, self.source, self.scheme = fmu, source, scheme
@@ -158,6 +180,15 @@ class CoSimulation:
         self._to_predict: tuple[ContactResult, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                 tuple[np.ndarray, np.ndarray]] | None = None
         self._state: object | None = None
+        self._native: NativeStep | None = None
+        self._rail_values: np.ndarray | None = None  # contact buffer whose rail is the step start
+        if native is None:
+            native = native_step.available()
+        if native:
+            if scheme != "iterative":
+                self._native = NativeStep(fmu, scheme != "explicit", self.h)
+            if isinstance(getattr(source, "reply_reader", None), ContactReplyReader):
+                source.reply_reader = NativeReplyReader(source.run_id)  # type: ignore[attr-defined]
 
     def initialize(self, initial_displacement: np.ndarray, start_ns: int = 0) -> None:
         """Set the initial state, the contact at the start as inputs, and initialise the FMU."""
@@ -169,6 +200,7 @@ class CoSimulation:
         # the rail at t_0 is the step start of the first doStep
         pack_inputs(self.fmu.inputs, first, jacobians=self.scheme != "explicit")
         self._rail_start = (first.rail_offset, first.rail_rate)
+        self._rail_values = ContactValues.of(first).values
         self.fmu.initialize(start_ns * 1e-9)
 
     def _predicted(self, contact: ContactResult, ku: np.ndarray, cv: np.ndarray,
@@ -179,8 +211,13 @@ class CoSimulation:
             return contact.generalized_force.copy()
         du = (end[WS] - start[WS]).reshape(4, 4) - (contact.rail_offset - rail_start[0])
         dv = (end[WS_RATE] - start[WS_RATE]).reshape(4, 4) - (contact.rail_rate - rail_start[1])
-        return contact.generalized_force + np.einsum("wij,wj->wi", ku, du) + np.einsum(
-            "wij,wj->wi", cv, dv)
+        # summed term by term in this order, as master_kernels.c does (einsum's order is its own)
+        force = contact.generalized_force.copy()
+        for j in range(4):
+            force += ku[:, :, j] * du[:, None, j]
+        for j in range(4):
+            force += cv[:, :, j] * dv[:, None, j]
+        return force
 
     def _settle_prediction(self) -> None:
         """The prediction of the step just done, computed late: while the next contact is being
@@ -209,6 +246,9 @@ class CoSimulation:
         self._settle_prediction()
         if meanwhile is not None:
             meanwhile()
+        if self._native is not None:
+            got = self.source.receive_values()
+            return self._step_native(n, t_ns, start, got, time.perf_counter() - t0)
         contact = self.source.receive() if ask else self._next
         rtt_s = time.perf_counter() - t0 if ask else 0.0
         self._next = None
@@ -252,6 +292,22 @@ class CoSimulation:
         return StepRecord(n, t_ns, start, contact, {
             "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": fmu_s / iterations * 1e6,
             "interface_residual": residual, "iterations": iterations,
+        }, residual_of)
+
+    def _step_native(self, n: int, t_ns: int, start: np.ndarray, contact: ContactValues,
+                     rtt_s: float) -> StepRecord:
+        """The rest of `step` (newmark, explicit) in master_kernels.c: the same inputs, FMU calls
+        and prediction; the ContactResult is made when the step is booked."""
+        if self._rail_values is None:
+            raise RuntimeError("CoSimulation.step() before initialize()")
+        residual_of = (None if self._predicted_end is None
+                       else (contact.values[_FORCE].reshape(4, 4), self._predicted_end))
+        end, self._predicted_end, fmu_s = self._native.step(  # type: ignore[union-attr]
+            contact.values, start, self._rail_values, t_ns)
+        self._end, self._rail_values = end, contact.values
+        return StepRecord(n, t_ns, start, contact, {
+            "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": fmu_s * 1e6,
+            "interface_residual": 0.0, "iterations": 1,
         }, residual_of)
 
     def _save_state(self) -> object:

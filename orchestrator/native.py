@@ -1,13 +1,15 @@
-"""The recording's native kernels (recording_kernels.c), compiled on first use, loaded with ctypes.
+"""The orchestrator's native kernels, compiled on first use into one library, loaded with ctypes:
+the recording's (recording_kernels.c) and the master's per-step ones (master_kernels.c).
 
-Each is the exact counterpart of a Python function that stays as the fallback: the record fill
-of mcap_format, the batch frames and indices, and a CRC-32 by carry-less multiplication for the
-mcap Writer (`use_fast_crc`). Built like the vehicle FMU: with the C compiler of the machine
-(`$CC`, else `cc`), cached by a hash of the source and flags under the railcosim cache directory
-(RAILCOSIM_CACHE, else $XDG_CACHE_HOME/railcosim or ~/.cache/railcosim, as vehicle_fmu.build), so
-a machine compiles it once (~0.3 s). Whatever goes wrong (no compiler, a failed build, not POSIX,
-RAILCOSIM_NATIVE=0) the recording runs the Python code instead, which gives the same bytes;
-`status()` says which one runs and why.
+Each is the exact counterpart of Python code that stays as the fallback: the record fill of
+mcap_format, the batch frames and indices, a CRC-32 by carry-less multiplication for the mcap
+Writer (`use_fast_crc`); the FMU step with its inputs and prediction, the read of the contact
+reply awaited and the request's body (orchestrator/native_step.py). Built like the vehicle FMU:
+with the C compiler of the machine (`$CC`, else `cc`), cached by a hash of the sources and flags
+under the railcosim cache directory (RAILCOSIM_CACHE, else $XDG_CACHE_HOME/railcosim or
+~/.cache/railcosim, as vehicle_fmu.build), so a machine compiles it once (~0.5 s). Whatever goes
+wrong (no compiler, a failed build, not POSIX, RAILCOSIM_NATIVE=0) the Python code runs instead,
+which gives the same bytes and the same trajectory; `status()` says which one runs and why.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import hashlib
 import os
 import subprocess
 import tempfile
+import types
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -26,7 +29,8 @@ import numpy as np
 
 from vehicle_fmu.build import cache_dir  # the one railcosim cache, beside the FMU builds
 
-SOURCE = Path(__file__).with_name("recording_kernels.c")
+SOURCES = tuple(Path(__file__).with_name(name) for name in ("recording_kernels.c",
+                                                             "master_kernels.c"))
 # -ffp-contract=off: no fused multiply-adds, every operation rounded as numpy and Python round it
 _FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-ffp-contract=off", "-Wall", "-Wextra",
           "-Werror")
@@ -46,13 +50,22 @@ _SIGNATURES: dict[str, tuple[Any, list[Any]]] = {
                                  *[_PTR] * 16, _I64]),
     "railcosim_crc32": (ctypes.c_uint32, [ctypes.c_uint32, ctypes.c_char_p, ctypes.c_size_t]),
     "railcosim_crc32_fast": (ctypes.c_int, []),
+    "railcosim_master_step": (_I64, [_PTR, _PTR, _PTR, _PTR, _I64, _PTR, _PTR, _PTR, _PTR]),
+    "railcosim_read_reply": (_I64, [ctypes.c_char_p, _I64, ctypes.c_char_p, _I64, _I64, _I64,
+                                    _I64, _PTR, _PTR]),
+    "railcosim_request_body": (_I64, [_PTR, _I64, _I64, _PTR]),
 }
+# Called with the GIL kept (as VehicleFMU binds the FMU's per-step functions: a step of tens of µs
+# that lets a Zenoh callback thread take the GIL makes the stepping thread wait far longer); the
+# recording's kernels release it (the recorder process compresses on another thread meanwhile).
+_KEEP_GIL = frozenset({"railcosim_master_step", "railcosim_read_reply", "railcosim_request_body"})
 _state: dict[str, Any] = {}
 
 
 def library_path() -> Path:
-    digest = hashlib.sha256(SOURCE.read_bytes() + " ".join(_FLAGS).encode()).hexdigest()
-    return cache_dir() / "native" / digest[:16] / "librecording_kernels.so"
+    digest = hashlib.sha256(b"".join(src.read_bytes() for src in SOURCES)
+                            + " ".join(_FLAGS).encode()).hexdigest()
+    return cache_dir() / "native" / digest[:16] / "librailcosim_kernels.so"
 
 
 def _build(path: Path) -> None:
@@ -60,10 +73,12 @@ def _build(path: Path) -> None:
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=path.parent)
     os.close(fd)
     try:
-        proc = subprocess.run([os.environ.get("CC", "cc"), *_FLAGS, "-o", tmp, str(SOURCE), "-lm"],
+        proc = subprocess.run([os.environ.get("CC", "cc"), *_FLAGS, "-o", tmp,
+                               *map(str, SOURCES), "-lm"],
                               capture_output=True, text=True, timeout=120)
         if proc.returncode != 0:
-            raise OSError(f"compiling {SOURCE.name} failed:\n{proc.stderr.strip()}")
+            names = " and ".join(src.name for src in SOURCES)
+            raise OSError(f"compiling {names} failed:\n{proc.stderr.strip()}")
         os.replace(tmp, path)  # atomic: concurrent builds (sweep workers) each rename a whole file
     finally:
         if os.path.exists(tmp):
@@ -78,11 +93,13 @@ def _load() -> Any:
     path = library_path()
     if not path.exists():
         _build(path)
-    lib = ctypes.CDLL(str(path))
+    released, kept = ctypes.CDLL(str(path)), ctypes.PyDLL(str(path))  # one library, two bindings
+    functions = {}
     for name, (restype, argtypes) in _SIGNATURES.items():
-        fn = getattr(lib, name)
+        fn = getattr(kept if name in _KEEP_GIL else released, name)
         fn.restype, fn.argtypes = restype, argtypes
-    return lib
+        functions[name] = fn
+    return types.SimpleNamespace(**functions)
 
 
 def library() -> Any:
@@ -96,7 +113,7 @@ def library() -> Any:
 
 
 def function(name: str) -> Any:
-    """One kernel of recording_kernels.c, or None."""
+    """One kernel (recording_kernels.c, master_kernels.c), or None."""
     lib = library()
     return None if lib is None else getattr(lib, name)
 

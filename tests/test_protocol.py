@@ -330,9 +330,19 @@ def test_request_reader_accepts_exactly_what_the_decoder_accepts_and_reads_the_s
     assert accepted >= 5 + 5 * 6 * 4  # the originals and the (1e308, 0.5, -0.0, 2.0)-patched ones
 
 
-def test_reply_reader_accepts_only_the_awaited_reply_and_reads_it_bitwise() -> None:
+def _native_reply_reader(run_id: str) -> p.ContactReplyReader:
+    from orchestrator import native, native_step
+
+    if not native_step.available():
+        pytest.skip(f"master kernels not built: {native.status()}")
+    return native_step.NativeReplyReader(run_id)
+
+
+@pytest.mark.parametrize("make_reader", [p.ContactReplyReader, _native_reply_reader],
+                         ids=["python", "compiled"])
+def test_reply_reader_accepts_only_the_awaited_reply_and_reads_it_bitwise(make_reader) -> None:
     rng = np.random.default_rng(21)
-    reader = p.ContactReplyReader(RUN)
+    reader = make_reader(RUN)
     accepted = 0
     for _ in range(5):
         result = random_result(rng)

@@ -14,7 +14,7 @@ import zenoh
 from track_service import keys
 from track_service import protocol as p
 from track_service.inbox import Inbox, raise_noted_interrupt
-from track_service.result import ContactResult
+from track_service.result import ContactResult, ContactValues
 from track_service.zenoh_config import has_matching
 
 CONGESTION = zenoh.CongestionControl.BLOCK
@@ -49,7 +49,9 @@ class TrackClient:
         self.last_round_trip_s = float("nan")  # of the last contact() exchange, for recording
         self._session = session
         self._encoder = p.ContactRequestEncoder(run_id)
-        self._reader = p.ContactReplyReader(run_id)
+        # reads the reply awaited; replaceable by an equivalent reader (the orchestrator's
+        # compiled one, orchestrator/native_step.py)
+        self.reply_reader = p.ContactReplyReader(run_id)
         self._call_lock = threading.Lock()
         self._seq = 0
         self._pending: tuple[int, int, int, int, float] | None = None  # step, times, seq, sent at
@@ -189,6 +191,10 @@ class TrackClient:
 
     def receive(self) -> ContactResult:
         """The second half of `contact`: wait for the reply to the request `send` published."""
+        return self.receive_values().result()
+
+    def receive_values(self) -> ContactValues:
+        """`receive`, the ContactResult not made yet (the master steps from the values)."""
         if self._pending is None:
             raise RuntimeError("receive() without send()")
         (step, time_ns, end_time_ns, seq, t0), self._pending = self._pending, None
@@ -202,12 +208,13 @@ class TrackClient:
                     step=step,
                 )
             reply = data.payload.to_bytes()
-            result = self._reader.read(reply, step, time_ns, end_time_ns, seq)
+            result = self.reply_reader.read_values(reply, step, time_ns, end_time_ns, seq)
             if result is not None:  # the reply awaited, well formed: the per-step case
                 break
             # seq sits at header offset 40; a message too short to carry one matches nothing
             if len(reply) >= p.HEADER_SIZE and int.from_bytes(reply[40:44], "little") == seq:
-                result = self._decode_contact_reply(reply, step, time_ns, end_time_ns)  # or raises
+                result = ContactValues.of(  # or raises, saying what is wrong
+                    self._decode_contact_reply(reply, step, time_ns, end_time_ns))
                 break
             # else a late reply to an earlier request (one that timed out): dropped
         self.last_round_trip_s = time.perf_counter() - t0

@@ -19,7 +19,7 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
-from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, FIELD_SLICES, ContactResult
+from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, FIELD_SLICES, ContactResult, ContactValues
 
 MAGIC = b"RCTS"
 VERSION = 1
@@ -504,23 +504,33 @@ class ContactReplyReader:
     def __init__(self, run_id: str) -> None:
         self._digest = run_digest(run_id)
 
-    def read(self, data: bytes, step: int, time_ns: int, end_time_ns: int, seq: int) -> ContactResult | None:
-        if len(data) != HEADER_SIZE + _REPLY_BODY:
-            return None
+    def expected_header(self, step: int, time_ns: int, end_time_ns: int, seq: int) -> bytes | None:
+        """The header the reply to that request has, or None if no reply can have it."""
         try:
-            header = HEADER.pack(MAGIC, VERSION, Kind.CONTACT_REPLY, self._digest, step, time_ns,
-                                 end_time_ns, seq, _REPLY_BODY)
+            return HEADER.pack(MAGIC, VERSION, Kind.CONTACT_REPLY, self._digest, step, time_ns,
+                               end_time_ns, seq, _REPLY_BODY)
         except struct.error:
             return None
-        if not data.startswith(header):
+
+    def read_values(self, data: bytes, step: int, time_ns: int, end_time_ns: int,
+                    seq: int) -> ContactValues | None:
+        """`read` without making the ContactResult (ContactValues.result() makes it)."""
+        if len(data) != HEADER_SIZE + _REPLY_BODY:
+            return None
+        header = self.expected_header(step, time_ns, end_time_ns, seq)
+        if header is None or not data.startswith(header):
             return None
         values = np.frombuffer(data, F64, offset=HEADER_SIZE).astype(np.float64)  # as decode_contact_reply
         flags = values[_IN_CONTACT]
         in_contact = flags == 1.0
         if not np.isfinite(values).all() or not (flags == in_contact).all():
             return None
-        return ContactResult.from_buffer(step, ns_to_s(time_ns), ns_to_s(end_time_ns), values,
-                                         in_contact.reshape(ARRAY_FIELDS["in_contact"]))
+        return ContactValues(step, ns_to_s(time_ns), ns_to_s(end_time_ns), values,
+                             in_contact.reshape(ARRAY_FIELDS["in_contact"]))
+
+    def read(self, data: bytes, step: int, time_ns: int, end_time_ns: int, seq: int) -> ContactResult | None:
+        got = self.read_values(data, step, time_ns, end_time_ns, seq)
+        return None if got is None else got.result()
 
 
 # ---------------------------------------------------------------- irregularity (published)

@@ -160,3 +160,39 @@ class ContactResult:
 
     def array_fields(self) -> dict[str, np.ndarray]:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name in ARRAY_FIELDS}
+
+
+class ContactValues:
+    """A contact result as its buffer and flags (`ContactResult.from_buffer`'s arguments), the
+    ContactResult made only when asked (`result()`): the master's per-step form. Making the
+    ContactResult costs ~11 µs, more than the rest of reading a reply; the master needs only the
+    buffer to step, and the record is made when the step is booked, while the next contact is
+    computed. The arrays are handed over, as to from_buffer."""
+
+    __slots__ = ("_result", "end_time_s", "in_contact", "step", "time_s", "values")
+
+    def __init__(self, step: int, time_s: float, end_time_s: float, values: np.ndarray,
+                 in_contact: np.ndarray, result: ContactResult | None = None) -> None:
+        self.step, self.time_s, self.end_time_s = step, time_s, end_time_s
+        self.values, self.in_contact = values, in_contact  # (BUFFER_SIZE,) float64, (4, 2) bool
+        self._result = result
+
+    @classmethod
+    def of(cls, result: ContactResult) -> ContactValues:
+        """The values of a ContactResult (its own buffer if it has one), keeping it as the result."""
+        values = result.packed()
+        if values is None:
+            values = np.concatenate([np.asarray(getattr(result, name), dtype=np.float64).ravel()
+                                     for name in ARRAY_FIELDS])
+        return cls(result.step, result.time_s, result.end_time_s, values,
+                   np.asarray(result.in_contact, dtype=np.bool_), result)
+
+    def field(self, name: str) -> np.ndarray:
+        """One array field as a view of the values (float64; in_contact as 0/1)."""
+        return self.values[FIELD_SLICES[name]].reshape(ARRAY_FIELDS[name])
+
+    def result(self) -> ContactResult:
+        if self._result is None:
+            self._result = ContactResult.from_buffer(self.step, self.time_s, self.end_time_s,
+                                                     self.values, self.in_contact)
+        return self._result

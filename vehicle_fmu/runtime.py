@@ -13,7 +13,7 @@ import shutil
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from fmpy import extract, read_model_description
@@ -21,6 +21,22 @@ from fmpy import extract, read_model_description
 from vehicle_fmu import variables as v
 
 FMI_OK, FMI_WARNING = 0, 1
+
+
+class RawCalls(NamedTuple):
+    """The raw hot path of a VehicleFMU: FMI version, instance, the addresses of its
+    set/get Float64 (fmi2: Real) and doStep functions, of the input and output value-reference
+    arrays, and the input and output buffers (N_INPUTS, N_OUTPUTS float64)."""
+
+    fmi_version: int
+    instance: int
+    set_fn: int
+    get_fn: int
+    step_fn: int
+    in_vrs: int
+    out_vrs: int
+    inputs: np.ndarray
+    outputs: np.ndarray
 
 
 class VehicleFMUError(RuntimeError):
@@ -87,7 +103,8 @@ class VehicleFMU:
     def _log2(self, env: object, name: bytes, status: int, category: bytes, message: bytes) -> None:
         self.log.append(message.decode("utf-8", "replace"))
 
-    def _check(self, status: int, what: str) -> None:
+    def check_status(self, status: int, what: str) -> None:
+        """Raise VehicleFMUError, with the FMU's last log message, for a status worse than warning."""
         if status > FMI_WARNING:
             detail = self.log[-1] if self.log else "no message"
             raise VehicleFMUError(f"{what} failed: {detail}")
@@ -139,6 +156,17 @@ class VehicleFMU:
             self._bool = ctypes.c_bool()
             self._last = ctypes.c_double()
 
+    def raw_calls(self) -> RawCalls:
+        """What compiled code needs to make the per-step calls itself (orchestrator/native_step.py):
+        the same entry points, instance and buffers `set_inputs`, `do_step` and `outputs` use."""
+        def address(f: Any) -> int:
+            return int(ctypes.cast(f, ctypes.c_void_p).value or 0)
+
+        return RawCalls(self.fmi_version, int(self._instance or 0), address(self._set_raw),
+                        address(self._get_raw), address(self._step_raw),
+                        ctypes.addressof(self._in_vrs), ctypes.addressof(self._out_vrs),
+                        self._inputs, self._outputs)
+
     @property
     def inputs(self) -> np.ndarray:
         """The input buffer (N_INPUTS values, INPUT_NAMES order); write into it, then set_inputs()."""
@@ -152,7 +180,7 @@ class VehicleFMU:
                                    v.N_INPUTS)
         else:
             status = self._set_raw(self._instance, self._in_vrs, v.N_INPUTS, self._in_ptr)
-        self._check(status, "setting the inputs")
+        self.check_status(status, "setting the inputs")
 
     def outputs(self) -> np.ndarray:
         """Displacements, velocities and accelerations (75 values, OUTPUT_NAMES order).
@@ -163,7 +191,7 @@ class VehicleFMU:
                                    v.N_OUTPUTS)
         else:
             status = self._get_raw(self._instance, self._out_vrs, v.N_OUTPUTS, self._out_ptr)
-        self._check(status, "reading the outputs")
+        self.check_status(status, "reading the outputs")
         return self._outputs
 
     def do_step(self, time_s: float, step_s: float) -> None:
@@ -173,7 +201,7 @@ class VehicleFMU:
                                     ctypes.byref(self._last))
         else:
             status = self._step_raw(self._instance, time_s, step_s, True)
-        self._check(status, f"doStep at t = {time_s:.9g} s")
+        self.check_status(status, f"doStep at t = {time_s:.9g} s")
         self._time = time_s + step_s
 
     # set-up ---------------------------------------------------------------------------------
