@@ -3,8 +3,7 @@
  *
  *   railcosim_master_step     coupling.pack_inputs + VehicleFMU.set_inputs, do_step, outputs
  *                             + CoSimulation._predicted (newmark and explicit schemes)
- *   railcosim_read_reply      track_service.protocol.ContactReplyReader.read's acceptance and values
- *   railcosim_request_body    track_service.protocol.ContactRequestEncoder.encode's body
+ *   railcosim_read_reply      track_service.protocol.ContactReplyReader.read_values
  *
  * Why: after the exchange stopped sleeping (docs/protocol.md) the orchestrator's own Python work
  * was the longest part of a step over Zenoh (~60 of ~200 µs between reply and next request in
@@ -143,17 +142,5 @@ int64_t railcosim_read_reply(const uint8_t *data, int64_t len, const uint8_t *he
         if (f != 0.0 && f != 1.0) return 0;
         flags[i] = f == 1.0;
     }
-    return 1;
-}
-
-/* The contact request's body, (4, 4) displacements then (4, 4) velocities, from the FMU outputs
- * (16 values from `ws_disp`, 16 from `ws_rate`), into `body`. Returns 1, or 0 when a value is not
- * finite (the Python encoder then refuses the request and says why). */
-int64_t railcosim_request_body(const double *outputs, int64_t ws_disp, int64_t ws_rate,
-                               double *body) {
-    memcpy(body, outputs + ws_disp, 16 * sizeof(double));
-    memcpy(body + 16, outputs + ws_rate, 16 * sizeof(double));
-    for (int i = 0; i < 32; i++)
-        if (!isfinite(body[i])) return 0;
     return 1;
 }

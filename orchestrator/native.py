@@ -3,8 +3,8 @@ the recording's (recording_kernels.c) and the master's per-step ones (master_ker
 
 Each is the exact counterpart of Python code that stays as the fallback: the record fill of
 mcap_format, the batch frames and indices, a CRC-32 by carry-less multiplication for the mcap
-Writer (`use_fast_crc`); the FMU step with its inputs and prediction, the read of the contact
-reply awaited and the request's body (orchestrator/native_step.py). Built like the vehicle FMU:
+Writer (`use_fast_crc`); the FMU step with its inputs and prediction and the read of the
+contact reply awaited (orchestrator/native_step.py). Built like the vehicle FMU:
 with the C compiler of the machine (`$CC`, else `cc`), cached by a hash of the sources and flags
 under the railcosim cache directory (RAILCOSIM_CACHE, else $XDG_CACHE_HOME/railcosim or
 ~/.cache/railcosim, as vehicle_fmu.build), so a machine compiles it once (~0.5 s). Whatever goes
@@ -53,12 +53,11 @@ _SIGNATURES: dict[str, tuple[Any, list[Any]]] = {
     "railcosim_master_step": (_I64, [_PTR, _PTR, _PTR, _PTR, _I64, _PTR, _PTR, _PTR, _PTR]),
     "railcosim_read_reply": (_I64, [ctypes.c_char_p, _I64, ctypes.c_char_p, _I64, _I64, _I64,
                                     _I64, _PTR, _PTR]),
-    "railcosim_request_body": (_I64, [_PTR, _I64, _I64, _PTR]),
 }
 # Called with the GIL kept (as VehicleFMU binds the FMU's per-step functions: a step of tens of µs
 # that lets a Zenoh callback thread take the GIL makes the stepping thread wait far longer); the
 # recording's kernels release it (the recorder process compresses on another thread meanwhile).
-_KEEP_GIL = frozenset({"railcosim_master_step", "railcosim_read_reply", "railcosim_request_body"})
+_KEEP_GIL = frozenset({"railcosim_master_step", "railcosim_read_reply"})
 _state: dict[str, Any] = {}
 
 
@@ -130,8 +129,13 @@ def status() -> str:
 
 
 def pointer(a: Any) -> int:
-    """The address of a numpy array's data (for the kernels' pointer arguments)."""
-    return int(a.__array_interface__["data"][0])
+    """The address of a numpy array's data (for the kernels' pointer arguments). Through the
+    buffer protocol where the array lends a writable contiguous one (~0.5 µs; the master calls
+    this a few times a step), else from `__array_interface__` (~2 µs: it builds a dict)."""
+    try:
+        return ctypes.addressof(ctypes.c_char.from_buffer(a))
+    except (TypeError, ValueError, BufferError):
+        return int(a.__array_interface__["data"][0])
 
 
 _F64_DTYPE = np.dtype(np.float64)
