@@ -222,6 +222,12 @@ def run_bench(scenario: str = "default", overrides: Sequence[str] = (), rows: Se
                                            Path(tmp) / "rec.mcap"))
             wall_with = statistics.median(r["wall_s"] for r in with_rec)
             wall_bare = statistics.median(r["wall_s"] for r in bare)
+            # the row (and the exchange target) is the median of its OVERHEAD_PAIRS recorded runs,
+            # not the first alone: one run differs from the next by up to ±30 % on this machine
+            row = next(r for r in out["rows"] if r["name"] == "zenoh-two-process")
+            median_run = min(with_rec, key=lambda r: abs(r["wall_s"] - wall_with))
+            row.update({k: median_run[k] for k in ("wall_s", "us_per_exchange", "peak_rss_mb")},
+                       runs=len(with_rec))
             out["recording_overhead"] = wall_with / wall_bare - 1.0
             out["recording_overhead_loop"] = (statistics.median(r["us_per_exchange"] for r in with_rec)
                                               / statistics.median(r["us_per_exchange"] for r in bare) - 1.0)
@@ -288,6 +294,7 @@ def format_table(b: dict[str, Any]) -> str:
         err = "-" if r["max_rel_error"] is None else f"{r['max_rel_error']:.2e}"
         lines.append(f"{r['name']:<20} {r['wall_s']:8.2f} {r['rtf']:7.1f} {r['us_per_exchange']:12.0f} "
                      f"{err:>12} {r['peak_rss_mb']:8.0f}")
+    lines += [f"{r['name']}: the median of {r['runs']} runs" for r in b["rows"] if "runs" in r]
     lines += ["", f"bare Zenoh round trip (pub/sub, two processes): {b['zenoh_rtt_us']:.0f} µs",
               f"bare FMU step (raw calls: inputs, doStep, outputs): {b['fmu_step_us']:.0f} µs"]
     if "recording_overhead" in b:
