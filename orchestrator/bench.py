@@ -8,7 +8,8 @@ Rows (the scenario with full recording unless said otherwise):
   fmpy-simulate_fmu   FMPy's simulate_fmu on the vehicle FMU, same steps, no contact (a floor)
   libcosim            libcosim (libcosimpy) stepping the FMI 2.0 FMU, our contact in the loop
 Measured in the same run: the bare Zenoh round trip of the exchange pattern (pub/sub ping-pong
-with the protocol's payload sizes, two processes) and the bare FMU step through raw calls.
+with the protocol's payload sizes, two processes) and the bare FMU step through raw calls; read
+back from the two-process row's recording: the orchestrator's own FMU step (/cosim/step).
 
 Each row runs in its own subprocess, so its peak memory is its own. The error of a row is the
 max over the signals of compare.relative_errors against the monolithic row's recording.
@@ -173,6 +174,18 @@ def fmu_step_us(substeps: int, step_s: float, n: int = 2000) -> float:
     return float(np.median(times[n // 10:]) / 1e3)
 
 
+def recorded_fmu_step_us(path: Path) -> float:
+    """Median over a recording's steps of the orchestrator's FMU step (inputs, doStep, outputs),
+    as /cosim/step records it, for the target against the raw-call floor."""
+    import orjson
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        values = [orjson.loads(m.data)["fmu_step_us"]
+                  for _, _, m in make_reader(f).iter_messages(topics=["/cosim/step"])]
+    return float(np.median(values))
+
+
 # ---------------------------------------------------------------- the table
 
 def _child(row: str, scenario: str, overrides: Sequence[str], out: Path) -> dict[str, Any]:
@@ -234,6 +247,8 @@ def run_bench(scenario: str = "default", overrides: Sequence[str] = (), rows: Se
             out["zenoh_two_process_without_recording"] = min(bare, key=lambda r: abs(r["wall_s"] - wall_bare))
             out["recording_overhead_walls"] = {"with": [r["wall_s"] for r in with_rec],
                                                "without": [r["wall_s"] for r in bare]}
+        if "zenoh-two-process" in recordings:
+            out["orchestrator_fmu_step_us"] = recorded_fmu_step_us(recordings["zenoh-two-process"])
         if "monolithic" in recordings:
             reference = trace_from_recording(recordings["monolithic"])
             for row in out["rows"]:
@@ -279,6 +294,10 @@ def targets(b: dict[str, Any]) -> list[dict[str, Any]]:
                        "met": d["us_per_exchange"] <= allowed})
         checks.append({"target": "peak memory of a run < 300 MB", "value": d["peak_rss_mb"],
                        "met": d["peak_rss_mb"] < 300})
+    if "orchestrator_fmu_step_us" in b:
+        checks.append({"target": "orchestrator's FMU step <= 2 x the raw-call floor",
+                       "value": b["orchestrator_fmu_step_us"], "limit": 2.0 * b["fmu_step_us"],
+                       "met": b["orchestrator_fmu_step_us"] <= 2.0 * b["fmu_step_us"]})
     if "recording_overhead" in b:
         checks.append({"target": "recording adds <= 25 %", "value": b["recording_overhead"],
                        "met": b["recording_overhead"] <= 0.25})
@@ -297,6 +316,9 @@ def format_table(b: dict[str, Any]) -> str:
     lines += [f"{r['name']}: the median of {r['runs']} runs" for r in b["rows"] if "runs" in r]
     lines += ["", f"bare Zenoh round trip (pub/sub, two processes): {b['zenoh_rtt_us']:.0f} µs",
               f"bare FMU step (raw calls: inputs, doStep, outputs): {b['fmu_step_us']:.0f} µs"]
+    if "orchestrator_fmu_step_us" in b:
+        lines.append("the orchestrator's FMU step in the two-process run (median of /cosim/step "
+                     f"fmu_step_us): {b['orchestrator_fmu_step_us']:.0f} µs")
     if "recording_overhead" in b:
         lines.append(f"recording overhead (zenoh-two-process with vs without, medians of {OVERHEAD_PAIRS} "
                      f"runs each): {100 * b['recording_overhead']:.0f} % of the wall time, "

@@ -61,11 +61,12 @@ static int64_t now_ns(void) {
  * the force the FMU's linearisation gives at the step end into `predicted` (4 x 4), computed as
  * CoSimulation._predicted writes it. `rail_start` holds the rail (offset, rate), 2 x 16, at the
  * step start. Returns 0, or 1/2/3 when setting, stepping or getting failed (`status` then holds
- * the FMI status; the caller raises as VehicleFMU does). `fmu_ns` gets the time of the three
- * FMU calls. */
+ * the FMI status; the caller raises as VehicleFMU does). `fmu_ns` gets the time of the inputs
+ * and the three FMU calls (what /cosim/step records as fmu_step_us). */
 int64_t railcosim_master_step(const railcosim_master *m, const double *contact,
                               const double *start, const double *rail_start, int64_t time_ns,
                               double *end, double *predicted, int64_t *fmu_ns, int32_t *status) {
+    const int64_t t0 = now_ns();
     for (int w = 0; w < N_WS; w++) {
         double *in = m->inputs + w * m->per_wheelset;
         for (int i = 0; i < N_C; i++) {
@@ -79,7 +80,6 @@ int64_t railcosim_master_step(const railcosim_master *m, const double *contact,
         }
     }
     const double time_s = (double)time_ns * 1e-9;  /* ns_to_s: time_ns * 1e-9 */
-    const int64_t t0 = now_ns();
     int rc;
     if (m->fmi_version == 3) {
         bool flag;
