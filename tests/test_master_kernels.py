@@ -73,3 +73,17 @@ def test_native_false_runs_the_python_code_and_iterative_keeps_it(fmu3_path: Pat
         model = TrackModel.from_config(load_scenario("default").track_config(wheelset_positions_m({})))
         assert CoSimulation(fmu, InProcessContact(model), "newmark", 10_000_000, native=False)._native is None
         assert CoSimulation(fmu, InProcessContact(model), "iterative", 10_000_000)._native is None
+
+
+def test_an_fmu_error_in_the_compiled_step_raises_with_the_fmus_message(fmu3_path: Path) -> None:
+    from track_service.result import BUFFER_SIZE, FIELD_SLICES
+    from vehicle_fmu.runtime import VehicleFMUError
+
+    with VehicleFMU(fmu3_path) as fmu:
+        fmu.initialize()
+        step = native_step.NativeStep(fmu, jacobians=True, step_s=1e-3)
+        contact = np.zeros(BUFFER_SIZE)
+        contact[FIELD_SLICES["generalized_force"].start + 4 + 1] = np.nan  # wheelset2 force_y
+        start = fmu.outputs().copy()
+        with pytest.raises(VehicleFMUError, match=r"doStep at t = 0 s failed: .*wheelset2\.force_y"):
+            step.step(contact, start, np.zeros(BUFFER_SIZE), 0)
