@@ -135,6 +135,7 @@ class StepRecord:
     time_ns: int
     outputs: np.ndarray  # (75,) FMU outputs at t_n
     # contact at t_n for that state: a ContactResult, or its values until `contact` is asked
+    # (a recording takes either: both have `in_contact` and `packed()`)
     contact_at_start: ContactResult | ContactValues
     cosim: dict[str, float] = field(default_factory=dict)
     # (contact force, force the FMU assumed) at t_n: the interface residual, left to `complete`
@@ -148,14 +149,12 @@ class StepRecord:
         return held
 
     def complete(self) -> StepRecord:
-        """Fill in what was left for later (the interface residual, the ContactResult): the run
-        calls it when it books the step, while the next contact is being computed, not on the
-        critical path."""
+        """Fill in what was left for later (the interface residual): the run calls it when it
+        books the step, while the next contact is being computed, not on the critical path."""
         if self.residual_of is not None:
             force, assumed = self.residual_of
             self.cosim["interface_residual"] = float(np.abs(force - assumed).max())
             self.residual_of = None
-        _ = self.contact
         return self
 
 

@@ -50,7 +50,7 @@ from orchestrator.step_batch import (
 )
 from orchestrator.step_ring import COSIM_CAPACITY
 from orchestrator.write_thread import SyncSink, ThreadSink
-from track_service.result import ARRAY_FIELDS, ContactResult
+from track_service.result import ARRAY_FIELDS, ContactResult, ContactValues
 
 N_OUTPUTS = 75
 N_DOF = 25
@@ -294,8 +294,9 @@ class McapRun:
 
     # -- per step --------------------------------------------------------------------------
 
-    def write(self, step: int, time_ns: int, outputs: np.ndarray, contact: ContactResult,
-              cosim: Mapping[str, Any], track_position_m: float) -> None:
+    def write(self, step: int, time_ns: int, outputs: np.ndarray,
+              contact: ContactResult | ContactValues, cosim: Mapping[str, Any],
+              track_position_m: float) -> None:
         """One step, in this process (the Recorder has checked it): collected, and written once
         the in-process batch is full."""
         self._pending.add(step, time_ns, outputs, contact, cosim, track_position_m)
@@ -417,8 +418,9 @@ class _PendingSteps:
     def __len__(self) -> int:
         return self._n
 
-    def add(self, step: int, time_ns: int, outputs: np.ndarray, contact: ContactResult,
-            cosim: Mapping[str, Any], track_position_m: float) -> None:
+    def add(self, step: int, time_ns: int, outputs: np.ndarray,
+            contact: ContactResult | ContactValues, cosim: Mapping[str, Any],
+            track_position_m: float) -> None:
         i = self._n
         copy_step(outputs, contact, self._raw[i])
         self._mode[i] = self._encoder.encode_into(self._cosim_buffer, i * self._capacity,

@@ -33,7 +33,7 @@ try:
     import fcntl
 except ImportError:  # not POSIX: the thread does the recording there (recording.Recorder)
     fcntl = None  # type: ignore[assignment]
-from track_service.result import ContactResult
+from track_service.result import ContactResult, ContactValues
 
 # 8 MiB: ~0.2–0.4 s of steps at 100–200 µs a step, so the run need not wait while the
 # recorder process starts (0.15–0.3 s), nor when it falls behind for a moment
@@ -231,8 +231,9 @@ class RecorderProcess:
 
     # -- per step --------------------------------------------------------------------------
 
-    def write(self, step: int, time_ns: int, outputs: np.ndarray, contact: ContactResult,
-              cosim: Mapping[str, Any], track_position_m: float) -> None:
+    def write(self, step: int, time_ns: int, outputs: np.ndarray,
+              contact: ContactResult | ContactValues, cosim: Mapping[str, Any],
+              track_position_m: float) -> None:
         if self._error is not None or self._ring.failed:
             self._raise()
         if self._ready is None and not self._ring.written % READY_POLL_STEPS:

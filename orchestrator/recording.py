@@ -46,7 +46,7 @@ from orchestrator.mcap_run import (
 from orchestrator.recorder_client import DEFAULT_SLOTS, RecorderProcess
 from orchestrator.scene import DEFAULT_GEOMETRY, SceneGeometry
 from orchestrator.version import package_version
-from track_service.result import ContactResult
+from track_service.result import ContactResult, ContactValues
 
 __all__ = ["Recorder", "RecordingStats", "json_metadata", "read_json_metadata", "recover"]
 
@@ -225,9 +225,12 @@ class Recorder:
     # -- per step --------------------------------------------------------------------------
 
     def record_step(self, step: int, time_ns: int, vehicle_outputs: np.ndarray,
-                    contact: ContactResult, cosim: dict[str, float | int], *,
+                    contact: ContactResult | ContactValues, cosim: dict[str, float | int], *,
                     track_position_m: float | None = None) -> None:
         """Record every topic for step `step` at simulation time `time_ns` (ns since the start).
+
+        `contact` is a ContactResult, or the ContactValues the master steps from (the same
+        numbers; the run books its steps with those, ContactResult.from_buffer costs ~11 µs).
 
         `track_position_m` is the car body centre's position along the track (x of the frames in
         /tf); None means speed × time. Every check happens here, before the step is handed over.

@@ -229,9 +229,10 @@ class _StepBook:
         if self._live is not None:
             self._live.publish(rec.step, rec.time_ns, rec.outputs)
         np.maximum(self.peak, np.abs(rec.outputs[: v.N_DOF] - self._u0), out=self.peak)
-        self.loss_steps += int(not rec.contact.in_contact.all())
+        contact = rec.contact_at_start  # the values are enough: no ContactResult made (~11 µs)
+        self.loss_steps += int(not contact.in_contact.all())
         if self._recorder is not None:
-            self._recorder.record_step(rec.step, rec.time_ns, rec.outputs, rec.contact, rec.cosim,
+            self._recorder.record_step(rec.step, rec.time_ns, rec.outputs, contact, rec.cosim,
                                        track_position_m=self._start_m + self._speed_mps * rec.time_ns * 1e-9)
         self._result.steps_done = rec.step + 1
         self._progress.update(rec.step + 1)

@@ -25,7 +25,7 @@ import numpy as np
 import orjson
 
 from orchestrator.jsontemplate import JsonTemplate, Slot
-from track_service.result import ARRAY_FIELDS, BUFFER_SIZE, FIELD_SLICES, ContactResult
+from track_service.result import ARRAY_FIELDS, BUFFER_SIZE, FIELD_SLICES, ContactResult, ContactValues
 
 N_OUTPUTS = 75
 RAW_FLOATS = N_OUTPUTS + BUFFER_SIZE  # 355
@@ -46,9 +46,10 @@ def raw_slice(name: str) -> slice:
 _SIZES = tuple(math.prod(shape) for shape in ARRAY_FIELDS.values())
 
 
-def copy_step(outputs: np.ndarray, contact: ContactResult, out: np.ndarray) -> None:
+def copy_step(outputs: np.ndarray, contact: ContactResult | ContactValues,
+              out: np.ndarray) -> None:
     """The step's raw numbers into `out` (RAW_FLOATS float64): `outputs` (75,) float64, then the
-    contact's buffer in one copy when it has one (`ContactResult.packed`), else each field
+    contact's buffer in one copy when it has one (`packed()`: ContactValues always), else each field
     converted (lists, float32, 0/1 floats for in_contact all become float64)."""
     out[:N_OUTPUTS] = outputs
     packed = getattr(contact, "packed", None)

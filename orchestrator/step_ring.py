@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from orchestrator.step_batch import RAW_FLOATS, CosimEncoder, StepBatch, copy_step
-from track_service.result import ContactResult
+from track_service.result import ContactResult, ContactValues
 
 SLOT_BYTES = 4096
 HEADER_BYTES = 256
@@ -121,7 +121,8 @@ class RingWriter(_Ring):
         super().close()
 
     def put(self, step: int, time_ns: int, track_position_m: float, outputs: np.ndarray,
-            contact: ContactResult, cosim: Mapping[str, Any], check: Callable[[], None]) -> None:
+            contact: ContactResult | ContactValues, cosim: Mapping[str, Any],
+            check: Callable[[], None]) -> None:
         """Copy one step into the next slot and publish it; wait while the ring is full.
 
         `outputs` must be float64 of shape (75,). `check` is called while waiting and raises if

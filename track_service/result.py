@@ -187,6 +187,12 @@ class ContactValues:
         return cls(result.step, result.time_s, result.end_time_s, values,
                    np.asarray(result.in_contact, dtype=np.bool_), result)
 
+    def packed(self) -> np.ndarray:
+        """The values, `in_contact` written into its slots (as ContactResult.packed): what a
+        recording copies, without making the ContactResult."""
+        self.values[FIELD_SLICES["in_contact"]] = self.in_contact.ravel()
+        return self.values
+
     def field(self, name: str) -> np.ndarray:
         """One array field as a view of the values (float64; in_contact as 0/1)."""
         return self.values[FIELD_SLICES[name]].reshape(ARRAY_FIELDS[name])
