@@ -36,7 +36,8 @@ import numpy as np
 
 ROWS = ("monolithic", "in-process", "zenoh-one-process", "zenoh-two-process", "fmpy-simulate_fmu",
         "libcosim")
-OVERHEAD_PAIRS = 3  # runs with and without recording for the recording overhead
+OVERHEAD_PAIRS = 5  # runs with and without recording for the recording overhead (3 were too few: a
+# run without recording alone varied 0.40–0.56 s within one bench)
 RECORDED = {"monolithic", "in-process", "zenoh-one-process", "zenoh-two-process", "libcosim"}
 
 
