@@ -106,3 +106,24 @@ def test_a_recording_takes_the_contact_values_as_it_takes_their_contact_result()
     copy_step(outputs, fresh.result(), from_result)
     assert from_values.tobytes() == from_result.tobytes()
     assert not fresh.in_contact.all() and fresh.in_contact.any()
+
+
+@pytest.mark.integration
+def test_a_run_over_zenoh_records_the_same_messages_with_and_without_the_kernels(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    from orchestrator.run import RunOptions, execute
+
+    def messages(path: Path) -> list[tuple[str, int, bytes]]:
+        with open(path, "rb") as f:
+            return [(c.topic, m.log_time, m.data)
+                    for _, c, m in make_reader(f).iter_messages(log_time_order=False)
+                    if c.topic != "/cosim/step"]  # durations differ from run to run
+
+    overrides = ["run.track_length_m=4"]
+    compiled = execute(RunOptions("default", overrides, out=tmp_path / "c.mcap", progress=False))
+    with native.python_only():
+        python = execute(RunOptions("default", overrides, out=tmp_path / "p.mcap", progress=False))
+    assert compiled.ok and python.ok and compiled.steps_done == python.steps_done > 20
+    got, want = messages(tmp_path / "c.mcap"), messages(tmp_path / "p.mcap")
+    assert len(got) == len(want) and got == want
