@@ -8,7 +8,6 @@ the `ErrorCode` the service puts in its error reply.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import math
@@ -168,7 +167,6 @@ class Header(NamedTuple):
 
 
 @lru_cache(maxsize=1024)
-@functools.lru_cache(maxsize=256)  # every header packs it: blake2b once per run, not per message
 def run_digest(run_id: str) -> int:
     """64-bit BLAKE2b digest of the run id: lets a receiver check a message is for its run."""
     return int.from_bytes(hashlib.blake2b(run_id.encode(), digest_size=8).digest(), "little")
