@@ -4,12 +4,12 @@ the recording's (recording_kernels.c) and the master's per-step ones (master_ker
 Each is the exact counterpart of Python code that stays as the fallback: the record fill of
 mcap_format, the batch frames and indices, a CRC-32 by carry-less multiplication for the mcap
 Writer (`use_fast_crc`); the FMU step with its inputs and prediction and the read of the
-contact reply awaited (orchestrator/native_step.py). Built like the vehicle FMU:
-with the C compiler of the machine (`$CC`, else `cc`), cached by a hash of the sources and flags
-under the railcosim cache directory (RAILCOSIM_CACHE, else $XDG_CACHE_HOME/railcosim or
-~/.cache/railcosim, as vehicle_fmu.build), so a machine compiles it once (~0.5 s). Whatever goes
-wrong (no compiler, a failed build, not POSIX, RAILCOSIM_NATIVE=0) the Python code runs instead,
-which gives the same bytes and the same trajectory; `status()` says which one runs and why.
+contact reply awaited (orchestrator/native_step.py). Built like the vehicle FMU: with the C
+compiler of the machine (`$CC`, else `cc`), cached by a hash of the sources and flags under the
+railcosim cache directory (RAILCOSIM_CACHE, else $XDG_CACHE_HOME/railcosim or ~/.cache/railcosim,
+as vehicle_fmu.build), so a machine compiles it once (~0.5 s). Whatever goes wrong (no compiler,
+a failed build, not POSIX, RAILCOSIM_NATIVE=0) the Python code runs instead, which gives the same
+bytes and the same trajectory; `status()` says which one runs and why.
 """
 
 from __future__ import annotations
@@ -56,7 +56,8 @@ _SIGNATURES: dict[str, tuple[Any, list[Any]]] = {
 }
 # Called with the GIL kept (as VehicleFMU binds the FMU's per-step functions: a step of tens of µs
 # that lets a Zenoh callback thread take the GIL makes the stepping thread wait far longer); the
-# recording's kernels release it (the recorder process compresses on another thread meanwhile).
+# recording's kernels release it (recorded in-process, they run on a worker thread, and the
+# stepping thread goes on meanwhile).
 _KEEP_GIL = frozenset({"railcosim_master_step", "railcosim_read_reply"})
 _state: dict[str, Any] = {}
 
