@@ -17,7 +17,12 @@
  * numpy does, so the trajectories are the Python path's bit for bit).
  */
 
-#define _POSIX_C_SOURCE 199309L  /* clock_gettime under -std=c99 */
+/* clock_gettime and CLOCK_MONOTONIC under -std=c99 (on macOS, where _POSIX_C_SOURCE would hide them) */
+#if defined(__APPLE__)
+#define _DARWIN_C_SOURCE
+#else
+#define _POSIX_C_SOURCE 199309L
+#endif
 
 #include <math.h>
 #include <stdbool.h>
