@@ -38,9 +38,11 @@ typedef int (*fmi2_set_t)(void *, const uint32_t *, size_t, const double *);
 typedef int (*fmi2_get_t)(void *, const uint32_t *, size_t, double *);
 typedef int (*fmi2_step_t)(void *, double, double, int);
 
+typedef void (*any_fn)(void);      /* a function pointer of any type, cast to the right one */
+
 typedef struct {
     void *instance;                 /* the FMU instance (fmi3Instance / fmi2Component) */
-    void *set_fn, *get_fn, *step_fn; /* fmi3SetFloat64/GetFloat64/DoStep or the fmi2 ones */
+    any_fn set_fn, get_fn, step_fn; /* fmi3SetFloat64/GetFloat64/DoStep or the fmi2 ones */
     const uint32_t *in_vrs, *out_vrs;
     double *inputs, *outputs;       /* the wrapper's buffers (VehicleFMU.inputs, .outputs()) */
     int64_t fmi_version, n_inputs, n_outputs;
