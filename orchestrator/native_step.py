@@ -22,7 +22,7 @@ from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import VehicleFMU, VehicleFMUError
 
 _I64, _PTR, _F64 = ctypes.c_int64, ctypes.c_void_p, ctypes.c_double
-_STEP_FAILED = {1: "setting the inputs", 2: "doStep", 3: "reading the outputs"}
+_STEP_FAILED = {1: "setting the inputs", 3: "reading the outputs"}  # 2: doStep, with its time
 _FLAGS = FIELD_SLICES["in_contact"]
 
 
@@ -80,11 +80,9 @@ class NativeStep:
         rc = self._fn(self._master_ptr, native.pointer(contact), native.pointer(start),
                       native.pointer(rail_start) + self._rail_at, time_ns, at,
                       at + 8 * v.N_OUTPUTS, self._fmu_ns_ptr, self._status_ptr)
-        if rc:
-            what = _STEP_FAILED[rc]
-            if rc == 2:
-                what = f"doStep at t = {time_ns * 1e-9:.9g} s"
-            self._fmu.check_status(self._status.value, what)  # raises as the wrapper's calls do
+        if rc:  # the FMU's own wording, as VehicleFMU's calls raise it
+            what = f"doStep at t = {time_ns * 1e-9:.9g} s" if rc == 2 else _STEP_FAILED[rc]
+            self._fmu.check_status(self._status.value, what)
             raise VehicleFMUError(f"{what} failed (FMI status {self._status.value})")
         return block[:v.N_OUTPUTS], block[v.N_OUTPUTS:].reshape(4, 4), self._fmu_ns.value * 1e-9
 
