@@ -36,6 +36,8 @@ WS = slice(9, 25)  # wheelset DOFs in the 25-DOF order
 WS_RATE = slice(v.N_DOF + 9, v.N_DOF + 25)  # their velocities in the FMU outputs
 N_IN = v.INPUTS_PER_WHEELSET
 _FORCE = FIELD_SLICES["generalized_force"]  # in a contact buffer
+# the rail offset and rate, adjacent in a contact buffer (native_step.NativeStep checks it)
+_RAIL = slice(FIELD_SLICES["rail_offset"].start, FIELD_SLICES["rail_rate"].stop)
 
 
 # A displacement beyond 1 m or 1 rad is far outside this small-rotation vehicle model: the run
@@ -173,14 +175,13 @@ class CoSimulation:
         self.iterations_max, self.tolerance_N = iterations_max, tolerance_N
         self._next: ContactResult | None = None  # contact at t_n already known (iterative)
         self._predicted_end: np.ndarray | None = None  # force the FMU assumed for t_n (not iterative)
-        self._rail_start: tuple[np.ndarray, np.ndarray] | None = None  # rail (offset, rate) at t_n
+        self._rail_start: np.ndarray | None = None  # rail (offset, rate) at t_n: (2, 4, 4)
         self._end: np.ndarray | None = None  # FMU outputs at the end of the last step (= t_n)
         # (contact, ku, cv, start, end, rail_start) of the step just done: see _settle_prediction
         self._to_predict: tuple[ContactResult, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                                tuple[np.ndarray, np.ndarray]] | None = None
+                                np.ndarray] | None = None
         self._state: object | None = None
         self._native: NativeStep | None = None
-        self._rail_values: np.ndarray | None = None  # contact buffer whose rail is the step start
         if native is None:
             native = native_step.available()
         if native:
@@ -198,13 +199,11 @@ class CoSimulation:
         first = self.source.contact(0, start_ns, start_ns, disp, np.zeros((4, 4)))
         # the rail at t_0 is the step start of the first doStep
         pack_inputs(self.fmu.inputs, first, jacobians=self.scheme != "explicit")
-        self._rail_start = (first.rail_offset, first.rail_rate)
-        self._rail_values = ContactValues.of(first).values
+        self._rail_start = np.stack((first.rail_offset, first.rail_rate))
         self.fmu.initialize(start_ns * 1e-9)
 
     def _predicted(self, contact: ContactResult, ku: np.ndarray, cv: np.ndarray,
-                   start: np.ndarray, end: np.ndarray,
-                   rail_start: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+                   start: np.ndarray, end: np.ndarray, rail_start: np.ndarray) -> np.ndarray:
         """The force the FMU's linearisation gives at the step end (4, 4)."""
         if self.scheme == "explicit":
             return contact.generalized_force.copy()
@@ -287,7 +286,7 @@ class CoSimulation:
             self.fmu.set_state(self._state)
             iterations += 1
         # the outputs and the rail at this step's end, where the next step starts
-        self._end, self._rail_start = end, (contact.rail_offset, contact.rail_rate)
+        self._end, self._rail_start = end, np.stack((contact.rail_offset, contact.rail_rate))
         return StepRecord(n, t_ns, start, contact, {
             "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": fmu_s / iterations * 1e6,
             "interface_residual": residual, "iterations": iterations,
@@ -297,13 +296,14 @@ class CoSimulation:
                      rtt_s: float) -> StepRecord:
         """The rest of `step` (newmark, explicit) in master_kernels.c: the same inputs, FMU calls
         and prediction; the ContactResult is made when the step is booked."""
-        if self._rail_values is None:
+        if self._rail_start is None:
             raise RuntimeError("CoSimulation.step() before initialize()")
         residual_of = (None if self._predicted_end is None
                        else (contact.values[_FORCE].reshape(4, 4), self._predicted_end))
         end, self._predicted_end, fmu_s = self._native.step(  # type: ignore[union-attr]
-            contact.values, start, self._rail_values, t_ns)
-        self._end, self._rail_values = end, contact.values
+            contact.values, start, self._rail_start, t_ns)
+        # the rail at this step's end: a view of the contact's buffer, no copy
+        self._end, self._rail_start = end, contact.values[_RAIL].reshape(2, 4, 4)
         return StepRecord(n, t_ns, start, contact, {
             "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": fmu_s * 1e6,
             "interface_residual": 0.0, "iterations": 1,

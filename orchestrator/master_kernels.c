@@ -116,7 +116,7 @@ int64_t railcosim_master_step(const railcosim_master *m, const double *contact,
             const int64_t d = m->ws_disp + N_C * w + j, r = m->ws_rate + N_C * w + j;
             du[j] = (end[d] - start[d]) - (contact[m->c_rail + N_C * w + j] - rail_start[N_C * w + j]);
             dv[j] = (end[r] - start[r])
-                    - (contact[m->c_rail_rate + N_C * w + j] - rail_start[16 + N_C * w + j]);
+                    - (contact[m->c_rail_rate + N_C * w + j] - rail_start[N_WS * N_C + N_C * w + j]);
         }
         for (int i = 0; i < N_C; i++) {
             double f = contact[m->c_force + N_C * w + i];

@@ -54,7 +54,7 @@ class NativeStep:
             raise RuntimeError("master_kernels.c assumes 4 wheelsets of 4 DOFs and the rail rate "
                                "right after the rail offset in the contact buffer")
         raw = fmu.raw_calls()
-        self._fmu, self._raw, self._fn = fmu, raw, fn  # the FMU owns what the pointers point to
+        self._fmu, self._fn = fmu, fn  # the FMU owns what the pointers point to
         self._master = _Master(
             raw.instance, raw.set_fn, raw.get_fn, raw.step_fn, raw.in_vrs, raw.out_vrs,
             native.pointer(raw.inputs), native.pointer(raw.outputs), raw.fmi_version, v.N_INPUTS,
@@ -64,7 +64,6 @@ class NativeStep:
             FIELD_SLICES["damping_jacobian"].start, FIELD_SLICES["rail_offset"].start,
             FIELD_SLICES["rail_rate"].start, int(jacobians), step_s)
         self._master_ptr = ctypes.addressof(self._master)
-        self._rail_at = 8 * FIELD_SLICES["rail_offset"].start  # bytes into a contact buffer
         self._fmu_ns, self._status = ctypes.c_int64(), ctypes.c_int32()
         self._fmu_ns_ptr = ctypes.addressof(self._fmu_ns)
         self._status_ptr = ctypes.addressof(self._status)
@@ -73,12 +72,12 @@ class NativeStep:
              time_ns: int) -> tuple[np.ndarray, np.ndarray, float]:
         """(outputs at the step end (N_OUTPUTS), predicted force at the step end (4, 4), seconds
         in the FMU's calls) of the step from `time_ns`: `contact` the contact buffer at its start
-        (BUFFER_SIZE float64), `start` the outputs there, `rail_start` the contact buffer whose
-        rail is the rail at the step start (the previous step's)."""
+        (BUFFER_SIZE float64), `start` the outputs there, `rail_start` the rail offset and rate
+        at the step start, C-contiguous (2, 4, 4)."""
         block = np.empty(v.N_OUTPUTS + 16)  # end and prediction in one allocation
         at = native.pointer(block)
         rc = self._fn(self._master_ptr, native.pointer(contact), native.pointer(start),
-                      native.pointer(rail_start) + self._rail_at, time_ns, at,
+                      native.pointer(rail_start), time_ns, at,
                       at + 8 * v.N_OUTPUTS, self._fmu_ns_ptr, self._status_ptr)
         if rc:  # the FMU's own wording, as VehicleFMU's calls raise it
             what = f"doStep at t = {time_ns * 1e-9:.9g} s" if rc == 2 else _STEP_FAILED[rc]

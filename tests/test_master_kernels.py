@@ -86,7 +86,7 @@ def test_an_fmu_error_in_the_compiled_step_raises_with_the_fmus_message(fmu3_pat
         contact[FIELD_SLICES["generalized_force"].start + 4 + 1] = np.nan  # wheelset2 force_y
         start = fmu.outputs().copy()
         with pytest.raises(VehicleFMUError, match=r"doStep at t = 0 s failed: .*wheelset2\.force_y"):
-            step.step(contact, start, np.zeros(BUFFER_SIZE), 0)
+            step.step(contact, start, np.zeros((2, 4, 4)), 0)
 
 
 def test_a_recording_takes_the_contact_values_as_it_takes_their_contact_result() -> None:

@@ -193,10 +193,6 @@ class ContactValues:
         self.values[FIELD_SLICES["in_contact"]] = self.in_contact.ravel()
         return self.values
 
-    def field(self, name: str) -> np.ndarray:
-        """One array field as a view of the values (float64; in_contact as 0/1)."""
-        return self.values[FIELD_SLICES[name]].reshape(ARRAY_FIELDS[name])
-
     def result(self) -> ContactResult:
         if self._result is None:
             self._result = ContactResult.from_buffer(self.step, self.time_s, self.end_time_s,
