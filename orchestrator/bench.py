@@ -175,6 +175,12 @@ def fmu_step_us(substeps: int, step_s: float, n: int = 2000) -> float:
     return float(np.median(times[n // 10:]) / 1e3)
 
 
+def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The run whose wall time is nearest the median of `runs`."""
+    wall = statistics.median(r["wall_s"] for r in runs)
+    return min(runs, key=lambda r: abs(r["wall_s"] - wall))
+
+
 def recorded_fmu_step_us(path: Path) -> float:
     """Median over a recording's steps of the orchestrator's FMU step (inputs, doStep, outputs),
     as /cosim/step records it, for the target against the raw-call floor."""
@@ -226,26 +232,24 @@ def run_bench(scenario: str = "default", overrides: Sequence[str] = (), rows: Se
             if progress:
                 print(f"bench: zenoh-two-process with and without recording, {OVERHEAD_PAIRS} pairs …",
                       file=sys.stderr, flush=True)
-            with_rec = [next(r for r in out["rows"] if r["name"] == "zenoh-two-process")]
-            bare = []
+            two_process = next(r for r in out["rows"] if r["name"] == "zenoh-two-process")
+            with_rec, bare = [dict(two_process)], []  # a copy: the row becomes the median run below
             for k in range(OVERHEAD_PAIRS):
                 bare.append(_child("zenoh-two-process-no-recording", scenario, overrides,
                                    Path(tmp) / "norec.mcap"))
                 if k + 1 < OVERHEAD_PAIRS:
                     with_rec.append(_child("zenoh-two-process", scenario, overrides,
                                            Path(tmp) / "rec.mcap"))
-            wall_with = statistics.median(r["wall_s"] for r in with_rec)
-            wall_bare = statistics.median(r["wall_s"] for r in bare)
+            median_with, median_bare = _median_run(with_rec), _median_run(bare)
             # the row (and the exchange target) is the median of its OVERHEAD_PAIRS recorded runs,
             # not the first alone: one run differs from the next by up to ±30 % on this machine
-            row = next(r for r in out["rows"] if r["name"] == "zenoh-two-process")
-            median_run = min(with_rec, key=lambda r: abs(r["wall_s"] - wall_with))
-            row.update({k: median_run[k] for k in ("wall_s", "us_per_exchange", "peak_rss_mb")},
-                       runs=len(with_rec))
-            out["recording_overhead"] = wall_with / wall_bare - 1.0
+            two_process.update({k: median_with[k] for k in ("wall_s", "us_per_exchange", "peak_rss_mb")},
+                               runs=len(with_rec))
+            out["recording_overhead"] = (statistics.median(r["wall_s"] for r in with_rec)
+                                         / statistics.median(r["wall_s"] for r in bare) - 1.0)
             out["recording_overhead_loop"] = (statistics.median(r["us_per_exchange"] for r in with_rec)
                                               / statistics.median(r["us_per_exchange"] for r in bare) - 1.0)
-            out["zenoh_two_process_without_recording"] = min(bare, key=lambda r: abs(r["wall_s"] - wall_bare))
+            out["zenoh_two_process_without_recording"] = median_bare
             out["recording_overhead_walls"] = {"with": [r["wall_s"] for r in with_rec],
                                                "without": [r["wall_s"] for r in bare]}
         if "zenoh-two-process" in recordings:
