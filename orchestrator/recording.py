@@ -25,7 +25,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import orjson
@@ -118,10 +118,8 @@ class StartedRecorder:
     def __init__(self, path: Path, ring_slots: int = DEFAULT_SLOTS) -> None:
         self.path = Path(path)
         self.part_path = _part_path(self.path)
-        missing = [d for d in (self.path.parent, *self.path.parent.parents) if not d.exists()]
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._made_dirs = missing  # deepest first: removed again by cancel() if still empty
-        file = open(self.part_path, "wb")  # noqa: SIM115 (the process owns and closes it)
+        # the directories made, deepest first: removed again by cancel() if still empty
+        file, self._made_dirs = _open_part(self.path)
         self.engine: RecorderProcess | None = RecorderProcess(file, ring_slots)
 
     def take(self) -> RecorderProcess:
@@ -145,6 +143,14 @@ class StartedRecorder:
 
 def _part_path(path: Path) -> Path:
     return path.with_suffix(path.suffix + ".part")
+
+
+def _open_part(path: Path) -> tuple[BinaryIO, list[Path]]:
+    """The recording's `.part` file, open for writing (its engine owns and closes it), and the
+    directories made for it, deepest first."""
+    missing = [d for d in (path.parent, *path.parent.parents) if not d.exists()]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return open(_part_path(path), "wb"), missing
 
 
 class Recorder:
@@ -213,9 +219,7 @@ class Recorder:
             process_engine.configure(config)
             self._engine: McapRun | RecorderProcess = process_engine
         else:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            file = open(self.part_path, "wb")  # noqa: SIM115 (the engine owns and closes it)
-            self._engine = McapRun(file, config)
+            self._engine = McapRun(_open_part(self.path)[0], config)
 
     @property
     def fast_append(self) -> bool:
