@@ -175,6 +175,32 @@ def fmu_step_us(substeps: int, step_s: float, n: int = 2000) -> float:
     return float(np.median(times[n // 10:]) / 1e3)
 
 
+def busy_and_steal_s() -> tuple[float, float] | None:
+    """CPU seconds this machine's CPUs ran (anything but idle and I/O wait) and were stolen (the
+    hypervisor ran another guest while they wanted to run), summed over the CPUs since boot;
+    None where the system does not report steal time (psutil has it on Linux)."""
+    import psutil
+
+    t = psutil.cpu_times()
+    steal = getattr(t, "steal", None)
+    if steal is None:
+        return None
+    # guest time is counted in user already; idle and iowait are time nobody wanted the CPU
+    busy = t.user + t.nice + t.system + getattr(t, "irq", 0.0) + getattr(t, "softirq", 0.0)
+    return busy, steal
+
+
+def steal_fraction(before: tuple[float, float] | None,
+                   after: tuple[float, float] | None) -> float | None:
+    """Of the CPU time wanted between two `busy_and_steal_s` readings, the share the hypervisor
+    gave to others: 0 on a machine of one's own; on a shared VM the part of "how fast" that is
+    not ours to change (a 2-vCPU run that keeps both CPUs busy gets 1 − this of them)."""
+    if before is None or after is None:
+        return None
+    busy, steal = after[0] - before[0], after[1] - before[1]
+    return steal / (busy + steal) if busy + steal > 0 else None
+
+
 def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """The run whose wall time is nearest the median of `runs`."""
     wall = statistics.median(r["wall_s"] for r in runs)
@@ -233,6 +259,7 @@ def run_bench(scenario: str = "default", overrides: Sequence[str] = (), rows: Se
                 print(f"bench: zenoh-two-process with and without recording, {OVERHEAD_PAIRS} pairs …",
                       file=sys.stderr, flush=True)
             two_process = next(r for r in out["rows"] if r["name"] == "zenoh-two-process")
+            cpu_before = busy_and_steal_s()
             with_rec, bare = [dict(two_process)], []  # a copy: the row becomes the median run below
             for k in range(OVERHEAD_PAIRS):
                 bare.append(_child("zenoh-two-process-no-recording", scenario, overrides,
@@ -240,6 +267,7 @@ def run_bench(scenario: str = "default", overrides: Sequence[str] = (), rows: Se
                 if k + 1 < OVERHEAD_PAIRS:
                     with_rec.append(_child("zenoh-two-process", scenario, overrides,
                                            Path(tmp) / "rec.mcap"))
+            out["cpu_steal_fraction"] = steal_fraction(cpu_before, busy_and_steal_s())
             median_with, median_bare = _median_run(with_rec), _median_run(bare)
             # the row (and the exchange target) is the median of its OVERHEAD_PAIRS recorded runs,
             # not the first alone: one run differs from the next by up to ±30 % on this machine
@@ -328,6 +356,10 @@ def format_table(b: dict[str, Any]) -> str:
         lines.append(f"recording overhead (zenoh-two-process with vs without, medians of {OVERHEAD_PAIRS} "
                      f"runs each): {100 * b['recording_overhead']:.0f} % of the wall time, "
                      f"{100 * b['recording_overhead_loop']:.0f} % of the stepping loop")
+    if b.get("cpu_steal_fraction") is not None:
+        lines.append(f"CPU time stolen by the hypervisor while those runs wanted the CPUs: "
+                     f"{100 * b['cpu_steal_fraction']:.0f} % (0 on a machine of one's own; the "
+                     "exchange and recording targets assume CPUs the run gets)")
     if "libcosim_equals_ours" in b:
         lines.append("libcosim trajectory equals ours bit for bit: "
                      + ("yes" if b["libcosim_equals_ours"] else

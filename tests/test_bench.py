@@ -36,3 +36,19 @@ def test_bench_json_has_every_row_and_the_rows_agree_with_the_reference() -> Non
                                                     "orchestrator's FMU step <= 2 x the raw-call floor"}
     assert out["orchestrator_fmu_step_us"] > 0  # read back from the recording's /cosim/step
     assert rows["zenoh-two-process"]["runs"] == len(out["recording_overhead_walls"]["with"])
+    steal = out["cpu_steal_fraction"]  # None only where the OS reports no steal time
+    assert steal is None or 0.0 <= steal < 1.0
+
+
+def test_steal_fraction_is_the_share_of_wanted_cpu_time_given_to_others() -> None:
+    from orchestrator.bench import busy_and_steal_s, steal_fraction
+
+    # 3 s run and 1 s stolen between the readings: a quarter of the wanted time went elsewhere
+    assert steal_fraction((10.0, 2.0), (13.0, 3.0)) == pytest.approx(0.25)
+    assert steal_fraction((10.0, 2.0), (10.0, 2.0)) is None  # nothing wanted: no share
+    assert steal_fraction(None, (1.0, 0.0)) is None
+    now = busy_and_steal_s()
+    if now is not None:  # counters since boot: never negative, and they only grow
+        assert now[0] > 0 and now[1] >= 0
+        later = busy_and_steal_s()
+        assert later is not None and later[0] >= now[0] and later[1] >= now[1]
