@@ -38,6 +38,8 @@ ROWS = ("monolithic", "in-process", "zenoh-one-process", "zenoh-two-process", "f
         "libcosim")
 OVERHEAD_PAIRS = 5  # runs with and without recording for the recording overhead (3 were too few: a
 # run without recording alone varied 0.40–0.56 s within one bench)
+# stolen CPU share above which the timing ratios are the host's (docs/performance.md)
+NOISY_STEAL = 0.10
 RECORDED = {"monolithic", "in-process", "zenoh-one-process", "zenoh-two-process", "libcosim"}
 
 
@@ -371,6 +373,11 @@ def format_table(b: dict[str, Any]) -> str:
     for t in b["targets"]:
         lines.append(f"  [{'met' if t['met'] else 'MISSED'}] {t['target']}: {t['value']:.4g}"
                      + (f" (limit {t['limit']:.4g})" if "limit" in t else ""))
+    steal = b.get("cpu_steal_fraction")
+    if steal is not None and steal >= NOISY_STEAL:
+        lines.append(f"note: with {100 * steal:.0f} % of the CPU time stolen, the exchange and "
+                     "recording verdicts measure the host more than railcosim (docs/performance.md): "
+                     "rerun on a quiet machine")
     return "\n".join(lines)
 
 
