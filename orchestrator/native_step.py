@@ -12,6 +12,7 @@ runs. Measured in docs/protocol.md ("Where a step's time goes").
 from __future__ import annotations
 
 import ctypes
+import sys
 
 import numpy as np
 
@@ -39,7 +40,9 @@ class _Master(ctypes.Structure):
 
 
 def available() -> bool:
-    return native.function("railcosim_master_step") is not None
+    """The kernels are built, and this machine is little-endian: railcosim_read_reply copies the
+    reply's little-endian float64 values as native doubles."""
+    return sys.byteorder == "little" and native.function("railcosim_master_step") is not None
 
 
 class NativeStep:
@@ -91,6 +94,9 @@ class NativeReplyReader(p.ContactReplyReader):
 
     def __init__(self, run_id: str) -> None:
         super().__init__(run_id)
+        if sys.byteorder != "little":
+            raise RuntimeError("the compiled reply reader reads the protocol's little-endian values "
+                               "as native doubles: not on this big-endian machine")
         self._fn = native.function("railcosim_read_reply")
         if self._fn is None:
             raise RuntimeError(f"the master kernels are not available: {native.status()}")

@@ -75,6 +75,15 @@ def test_native_false_runs_the_python_code_and_iterative_keeps_it(fmu3_path: Pat
         assert CoSimulation(fmu, InProcessContact(model), "iterative", 10_000_000)._native is None
 
 
+def test_a_big_endian_machine_runs_the_python_reply_read(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the compiled reader copies the wire's little-endian doubles as they are: only where native
+    # doubles are little-endian; elsewhere the whole master runs its Python code
+    monkeypatch.setattr("sys.byteorder", "big")
+    assert not native_step.available()
+    with pytest.raises(RuntimeError, match="big-endian"):
+        native_step.NativeReplyReader("run")
+
+
 def test_an_fmu_error_in_the_compiled_step_raises_with_the_fmus_message(fmu3_path: Path) -> None:
     from track_service.result import BUFFER_SIZE, FIELD_SLICES
     from vehicle_fmu.runtime import VehicleFMUError
