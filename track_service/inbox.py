@@ -79,6 +79,10 @@ class Inbox:
         self.busy_wait = busy_wait
         if busy_wait:
             self._sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY))
+            # the channel's methods, not the subscriber's: those hold a borrow of it that an
+            # undeclare() from another thread would collide with (BusyServer undeclares so)
+            handler = self._sub.handler
+            self._try_recv, self._recv = handler.try_recv, handler.recv
         else:
             # the C queue's put as the callback: no Python code of ours on Zenoh's thread
             # (measured ~20 µs per message less than a Python callback setting an Event)
@@ -92,12 +96,17 @@ class Inbox:
                 return self._queue.get(timeout=max(deadline - time.perf_counter(), 0.0))
             except queue.Empty:
                 return None
-        try_recv, now, pause = self._sub.handler.try_recv, time.perf_counter, os.sched_yield
+        try_recv, now, pause = self._try_recv, time.perf_counter, os.sched_yield
         while (sample := try_recv()) is None:
             if now() >= deadline:
                 return None
             pause()  # releases the GIL too
         return sample
+
+    def wait(self) -> zenoh.Sample:
+        """The next sample, blocking without using the CPU (busy-waiting inbox only); raises
+        zenoh.ZError once the subscription is undeclared and its channel drained."""
+        return self._recv()
 
     def undeclare(self) -> None:
         self._sub.undeclare()
@@ -110,30 +119,27 @@ class BusyServer:
 
     def __init__(self, session: zenoh.Session, key_expr: str,
                  handle: Callable[[zenoh.Sample], None], busy_wait_s: float) -> None:
-        self._sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY))
+        self._key_expr = key_expr
+        self._inbox = Inbox(session, key_expr, busy_wait=True)
         self._thread = threading.Thread(target=self._serve, args=(handle, busy_wait_s),
                                         name=f"railcosim serve {key_expr}", daemon=True)
         self._thread.start()
 
     def _serve(self, handle: Callable[[zenoh.Sample], None], busy_wait_s: float) -> None:
-        handler = self._sub.handler  # its methods, not the subscriber's: those hold a borrow of
-        try_recv, recv = handler.try_recv, handler.recv  # it that undeclare() would collide with
-        now, pause = time.perf_counter, os.sched_yield
+        inbox, now = self._inbox, time.perf_counter
         try:
             while True:
-                sample: zenoh.Sample | None = recv()  # idle: blocked, no CPU used
+                sample: zenoh.Sample | None = inbox.wait()  # idle: blocked, no CPU used
                 while sample is not None:
                     try:
                         handle(sample)
                     except Exception:  # the thread must outlive any one request
-                        log.exception("serving %s failed", self._sub.key_expr)
-                    until = now() + busy_wait_s
-                    while (sample := try_recv()) is None and now() < until:
-                        pause()
+                        log.exception("serving %s failed", self._key_expr)
+                    sample = inbox.get(now() + busy_wait_s)
         except zenoh.ZError:  # undeclared: the channel is closed and drained
             return
 
     def undeclare(self) -> None:
-        self._sub.undeclare()
+        self._inbox.undeclare()
         if self._thread is not threading.current_thread():
             self._thread.join(5.0)
