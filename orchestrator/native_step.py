@@ -20,10 +20,16 @@ from orchestrator import native
 from track_service import protocol as p
 from track_service.result import ARRAY_FIELDS, BUFFER_SIZE, FIELD_SLICES, ContactValues
 from vehicle_fmu import variables as v
-from vehicle_fmu.runtime import VehicleFMU, VehicleFMUError
+from vehicle_fmu.runtime import (
+    READING_OUTPUTS,
+    SETTING_INPUTS,
+    VehicleFMU,
+    VehicleFMUError,
+    do_step_call,
+)
 
 _I64, _PTR, _F64 = ctypes.c_int64, ctypes.c_void_p, ctypes.c_double
-_STEP_FAILED = {1: "setting the inputs", 3: "reading the outputs"}  # 2: doStep, with its time
+_STEP_FAILED = {1: SETTING_INPUTS, 3: READING_OUTPUTS}  # 2: doStep, with its time
 _FLAGS = FIELD_SLICES["in_contact"]
 
 
@@ -83,7 +89,7 @@ class NativeStep:
                       native.pointer(rail_start), time_ns, at,
                       at + 8 * v.N_OUTPUTS, self._fmu_ns_ptr, self._status_ptr)
         if rc:  # the FMU's own wording, as VehicleFMU's calls raise it
-            what = f"doStep at t = {time_ns * 1e-9:.9g} s" if rc == 2 else _STEP_FAILED[rc]
+            what = do_step_call(time_ns * 1e-9) if rc == 2 else _STEP_FAILED[rc]
             self._fmu.check_status(self._status.value, what)
             raise VehicleFMUError(f"{what} failed (FMI status {self._status.value})")
         return block[:v.N_OUTPUTS], block[v.N_OUTPUTS:].reshape(4, 4), self._fmu_ns.value * 1e-9

@@ -21,6 +21,12 @@ from fmpy import extract, read_model_description
 from vehicle_fmu import variables as v
 
 FMI_OK, FMI_WARNING = 0, 1
+# what a failed per-step call is called in its error (compiled callers raise the same words)
+SETTING_INPUTS, READING_OUTPUTS = "setting the inputs", "reading the outputs"
+
+
+def do_step_call(time_s: float) -> str:
+    return f"doStep at t = {time_s:.9g} s"
 
 
 class RawCalls(NamedTuple):
@@ -180,7 +186,7 @@ class VehicleFMU:
                                    v.N_INPUTS)
         else:
             status = self._set_raw(self._instance, self._in_vrs, v.N_INPUTS, self._in_ptr)
-        self.check_status(status, "setting the inputs")
+        self.check_status(status, SETTING_INPUTS)
 
     def outputs(self) -> np.ndarray:
         """Displacements, velocities and accelerations (75 values, OUTPUT_NAMES order).
@@ -191,7 +197,7 @@ class VehicleFMU:
                                    v.N_OUTPUTS)
         else:
             status = self._get_raw(self._instance, self._out_vrs, v.N_OUTPUTS, self._out_ptr)
-        self.check_status(status, "reading the outputs")
+        self.check_status(status, READING_OUTPUTS)
         return self._outputs
 
     def do_step(self, time_s: float, step_s: float) -> None:
@@ -201,7 +207,7 @@ class VehicleFMU:
                                     ctypes.byref(self._last))
         else:
             status = self._step_raw(self._instance, time_s, step_s, True)
-        self.check_status(status, f"doStep at t = {time_s:.9g} s")
+        self.check_status(status, do_step_call(time_s))
         self._time = time_s + step_s
 
     # set-up ---------------------------------------------------------------------------------
