@@ -272,20 +272,20 @@ def test_plugin_network_serves_exactly_the_direct_model(railcosim_network) -> No
         np.testing.assert_array_equal(getattr(remote, name), value)
 
 
-def _recorder_children() -> list[int]:
-    """Live recorder processes started by this process."""
-    pids = []
+def _live_children() -> set[int]:
+    """Live (not zombie) child processes of this process: a recorder process is one, forked
+    (it then has this process's command line) or spawned."""
+    pids = set()
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
         try:
             stat = (entry / "stat").read_text()
-            cmdline = (entry / "cmdline").read_bytes()
         except OSError:
             continue
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == os.getpid() and b"orchestrator.recorder_process" in cmdline and " Z " not in stat:
-            pids.append(int(entry.name))
+        state, ppid = stat.rsplit(")", 1)[1].split()[:2]
+        if int(ppid) == os.getpid() and state != "Z":
+            pids.add(int(entry.name))
     return pids
 
 
@@ -297,8 +297,9 @@ def test_a_run_failing_in_its_set_up_leaves_no_file_and_no_recorder_process(tmp_
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # nothing listens there once closed
     out = tmp_path / "new-dir" / "never.mcap"
+    before = _live_children()
     with pytest.raises(CommandError, match="track service at"):
         execute(RunOptions("default", ["run.service_timeout_s=0.5"], out=out, progress=False,
                            connect=[f"tcp/127.0.0.1:{port}"]))
     assert not list(tmp_path.iterdir())
-    assert _recorder_children() == []
+    assert _live_children() - before == set()  # no recorder process left, forked or spawned
