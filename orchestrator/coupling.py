@@ -309,6 +309,25 @@ class CoSimulation:
             "interface_residual": 0.0, "iterations": 1,
         }, residual_of)
 
+    def end_record(self, n: int, meanwhile: Callable[[], None] | None = None) -> StepRecord:
+        """The state at t_n, the end of the last step (n steps done), with its contact and no
+        doStep: a run records it, so its recording reaches the end time."""
+        t_ns = n * self.step_ns
+        start = self._end if self._end is not None else self.fmu.outputs().copy()
+        check_state(start, n, t_ns)
+        self._settle_prediction()
+        if meanwhile is not None:
+            meanwhile()
+        t0 = time.perf_counter()
+        contact = self._next if self._next is not None else self.source.contact(
+            n, t_ns, t_ns + self.step_ns, *wheelset_kinematics(start))
+        rtt_s = time.perf_counter() - t0 if self._next is None else 0.0
+        residual_of = (None if self._predicted_end is None
+                       else (contact.generalized_force, self._predicted_end))
+        return StepRecord(n, t_ns, start, contact, {
+            "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": 0.0, "interface_residual": 0.0,
+            "iterations": 0}, residual_of)
+
     def _save_state(self) -> object:
         self.fmu.free_state(self._state)
         return self.fmu.get_state()

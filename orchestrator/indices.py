@@ -34,15 +34,12 @@ Maxima for `summary()` ignore the first `settle_time_s` (the run's initial trans
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from orchestrator import native
-from orchestrator.jsontemplate import merge, nest
 from orchestrator.sperling import SpectralWz
 from track_service.result import ContactResult
 
@@ -67,8 +64,8 @@ _DQ = slice(13, 21)
 _SY = slice(21, 25)
 _SY_LIMIT = slice(25, 29)
 N_VALUES = len(VALUE_PATHS)
-# the kernel's scratch: the current W_z, ΔQ/Q0 before the static load, the Prud'homme limits
-_SCRATCH_WZ, _SCRATCH_DQ, _SCRATCH_LIMIT = slice(0, 4), slice(4, 12), slice(12, 16)
+# the fixed limits every /indices message carries (IndexCalculator.limits)
+LIMIT_NAMES = ("sperling", "y_over_q", "delta_q_over_q")
 
 # car body output indices in OUTPUT_NAMES (25 displacements, 25 rates, 25 accelerations)
 _Z_ACCEL, _ROLL_ACCEL, _PITCH_ACCEL = 50, 51, 52
@@ -93,83 +90,31 @@ def window_samples(length_m: float, speed_mps: float, dt_s: float) -> int:
 
 
 class SlidingMean:
-    """Mean of the last `n` pushes of a fixed-shape array (fewer at the start), O(1) per push.
+    """Mean of the last `n` values pushed (of the values so far, at the start).
 
-    A running sum with the exact sum recomputed at every wrap of the ring, so round-off never
-    accumulates over a long run.
-    """
+    Each batch sums its windows from a cumulative sum over the last `n` values and the batch,
+    started afresh every batch, so round-off never accumulates over a long run."""
 
     def __init__(self, n: int, shape: tuple[int, ...]) -> None:
         self.n = n
-        self._ring = np.zeros((n, *shape))
-        self._sum = np.zeros(shape)
-        self._i = 0
-        self._count = 0
-        self._inv_count = 1.0
+        self._last = np.zeros((n, *shape))  # the last n values, oldest first (zeros before any)
+        self._count = 0  # values pushed, up to n
 
     def push(self, value: np.ndarray, out: np.ndarray) -> None:
         """Add `value` to the window and write the window mean into `out`."""
-        row = self._ring[self._i]
-        self._sum += value
-        self._sum -= row
-        row[...] = value
-        self._i += 1
-        if self._i == self.n:
-            self._i = 0
-            self._sum[...] = self._ring.sum(axis=0)
-        if self._count < self.n:
-            self._count += 1
-            self._inv_count = 1.0 / self._count
-        np.multiply(self._sum, self._inv_count, out=out)
+        self.push_batch(value[None], out[None])
 
     def push_batch(self, values: np.ndarray, out: np.ndarray) -> None:
-        """`push` of each row of `values` (B, *shape) in turn, row b's mean into `out[b]`.
-
-        Bit for bit the same as B calls of `push`. Between two wraps of the ring the running sum
-        is a sequential `np.cumsum` over (sum, +value, -oldest, +value, -oldest, ...): the same
-        additions and subtractions in the same order; all those runs are one cumsum along the
-        rows of a (runs, 2 L + 1) array. At each wrap the exact sum is the same `sum(axis=0)` of
-        the same (n, *shape) block of values as the ring holds then.
-        """
-        n_rows, n = len(values), self.n
-        shape, size = self._sum.shape, self._sum.size
-        v = values.reshape(n_rows, size)
-        ring = self._ring.reshape(n, size)
-        i0 = self._i
-        # push t overwrites history[t] (pushed n steps before); after it the ring holds
-        # history[t + 1 : t + n + 1], in its own order when t is a wrap
-        history = np.concatenate((ring[i0:], ring[:i0], v))
-        wraps = list(range(n - 1 - i0, n_rows, n))
-        wrap_sums = [history[w + 1:w + n + 1].reshape(n, *shape).sum(axis=0).reshape(size)
-                     for w in wraps]
-        starts = np.array([0, *(w + 1 for w in wraps if w + 1 < n_rows)])
-        lengths = np.diff(np.append(starts, n_rows))
-        runs, longest = len(starts), int(lengths.max())
-        valid = np.arange(longest)[None, :] < lengths[:, None]
-        # push starts[k] + j of run k; after a run's last push a zero row, which changes nothing
-        where = np.where(valid, starts[:, None] + np.arange(longest)[None, :], n_rows)
-        padded = np.concatenate((v, np.zeros((1, size))))
-        old = np.concatenate((history[:n_rows], np.zeros((1, size))))
-        steps = np.empty((runs, 2 * longest + 1, size))
-        steps[0, 0] = self._sum.reshape(size)
-        if runs > 1:
-            steps[1:, 0] = wrap_sums[:runs - 1]
-        steps[:, 1::2] = padded[where]
-        np.negative(old[where], out=steps[:, 2::2])
-        sums = np.cumsum(steps, axis=1)[:, 2::2]
-        if wraps:  # run k ends with wrap k
-            wrapped = np.arange(len(wraps))
-            sums[wrapped, lengths[wrapped] - 1] = wrap_sums
-        sums = sums[valid]
+        """`push` of each row of `values` (B, *shape) in turn, row b's mean into `out[b]`."""
+        n, n_rows = self.n, len(values)
+        history = np.concatenate((self._last, values))
+        sums = np.cumsum(history, axis=0)
+        # the window that ends with new row t holds history[t + 1 : t + n + 1]
+        window = sums[n:] - sums[:n_rows]
         counts = np.minimum(np.arange(self._count + 1, self._count + n_rows + 1), n)
-        out[...] = (sums * (1.0 / counts)[:, None]).reshape(out.shape)
-        last = np.arange(max(0, n_rows - n), n_rows)
-        ring[(i0 + last) % n] = v[last]
-        self._i = (i0 + n_rows) % n
-        self._sum[...] = sums[-1].reshape(shape)
-        if self._count < n:
-            self._count = int(counts[-1])
-            self._inv_count = 1.0 / self._count
+        out[...] = (window / counts.reshape(-1, *([1] * (values.ndim - 1)))).reshape(out.shape)
+        self._last = history[-n:].copy()
+        self._count = min(self._count + n_rows, n)
 
 
 class IndexCalculator:
@@ -250,7 +195,6 @@ class IndexCalculator:
         state = self.__dict__.copy()
         for view in ("_yq", "_dq", "_sy", "_tracked"):
             del state[view]
-        state.pop("_kernel", None)  # addresses in this process
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -258,7 +202,6 @@ class IndexCalculator:
         self._make_views()
 
     def _set_static_load(self, q0: np.ndarray) -> None:
-        self.__dict__.pop("_kernel", None)  # the kernel's arrays: q0 and 1/q0 are new
         q0 = np.array(q0, dtype=float)
         if q0.shape != (N_WHEELSETS, 2) or not np.all(q0 > 0.0):
             raise ValueError(f"static_wheel_load_N must be a positive (4, 2) array, got {q0!r}")
@@ -281,118 +224,26 @@ class IndexCalculator:
 
     def step(self, vehicle_outputs: np.ndarray, contact: ContactResult) -> None:
         """Take one communication step's data; `values` then holds the current indices."""
-        out = vehicle_outputs
-        k = self._k
-        if self.static_wheel_load_N is None and np.all(contact.normal_force_N > 0.0):
-            self._set_static_load(contact.normal_force_N)  # the first step with every wheel loaded
-
-        # Sperling: sample the car body accelerations into the ring; evaluate once per update
-        az, pa = float(out[_Z_ACCEL]), float(out[_PITCH_ACCEL])
-        ay = -self.floor_height_m * float(out[_ROLL_ACCEL]) + self._tilt_g * float(out[_ROLL])
-        j = k % self._n_sperling
-        col = self._accel[:, j]
-        col[0] = az
-        col[1] = az - self._bogie_x[0] * pa
-        col[2] = az - self._bogie_x[1] * pa
-        col[3] = ay
-        if k + 1 >= self._n_sperling and (k + 1 - self._n_sperling) % self._sperling_every == 0:
-            self._update_sperling(j + 1)
-
-        # Nadal: 2 m mean of |Y|/Q per wheel
-        work = self._work
-        np.maximum(contact.normal_force_N, self._min_q, out=work)
-        np.divide(np.abs(contact.lateral_force_N), work, out=work)
-        self._nadal.push(work, self._yq)
-        # wheel unloading (Q0 − Q)/Q0
-        loaded = self.static_wheel_load_N is not None
-        if loaded:
-            np.subtract(self.static_wheel_load_N, contact.normal_force_N, out=self._dq)
-            self._dq *= self._inv_q0
-        # Prud'homme: 2 m mean of the axle's lateral force
-        self._prud.push(contact.generalized_force[:, 1], self._sy)
-        self.values[_DIST] = k * self.dt_s * self.speed_mps
-
-        if loaded and k >= self._settle_steps:  # maxima of Y/Q, ΔQ/Q, ΣY, min of ΣY in one go
-            np.maximum(self._max, self._tracked, out=self._max)
-            np.minimum(self._min_sy, self._sy, out=self._min_sy)
-        self._k = k + 1
+        out = np.empty((1, N_VALUES))
+        self.step_batch(vehicle_outputs[None], contact.normal_force_N[None],
+                        contact.lateral_force_N[None], contact.generalized_force[None], out)
 
     def step_batch(self, vehicle_outputs: np.ndarray, normal_force_N: np.ndarray,
                    lateral_force_N: np.ndarray, generalized_force: np.ndarray,
                    out: np.ndarray) -> None:
-        """`step` for B steps at once: `vehicle_outputs` (B, 75), `normal_force_N` and
-        `lateral_force_N` (B, 4, 2), `generalized_force` (B, 4, 4). `out` (B, N_VALUES) receives
-        each step's `values`; `values` ends as the last step's.
+        """B steps at once: `vehicle_outputs` (B, 75), `normal_force_N` and `lateral_force_N`
+        (B, 4, 2), `generalized_force` (B, 4, 4). `out` (B, N_VALUES) receives each step's
+        `values`; `values` ends as the last step's. The same numbers whatever the split of a run
+        into batches (tests/test_indices.py)."""
+        if len(vehicle_outputs):
+            self._batch(vehicle_outputs, normal_force_N, lateral_force_N,
+                        generalized_force[:, :, 1], out)
 
-        Bit for bit the same as B calls of `step` (tests/test_recording_batch.py): the steps
-        between Sperling windows in recording_kernels.c where it is built (the same operations
-        in the same order), else in numpy (`_numpy_batch`); the windows by `_update_sperling`.
-        """
-        n_rows = len(vehicle_outputs)
-        if n_rows == 0:
-            return
-        kernel = native.function("railcosim_indices")
-        strides = (None if kernel is None else
-                   (native.rows(vehicle_outputs, (75,)), native.rows(normal_force_N, (4, 2)),
-                    native.rows(lateral_force_N, (4, 2)), native.rows(generalized_force, (4, 4)),
-                    native.rows(out, (N_VALUES,))))
-        if strides is None or None in strides:
-            self._numpy_batch(vehicle_outputs, normal_force_N, lateral_force_N,
-                              generalized_force[:, :, 1], out)
-            return
-        k0 = self._k
-        prev_dq, prev_limit = self.values[_DQ].copy(), self.values[_SY_LIMIT].copy()
-        first_loaded = self._static_load_from(normal_force_N, n_rows)
-        later = np.arange(k0 + 1 - self._n_sperling, k0 + 1 - self._n_sperling + n_rows)
-        windows = np.flatnonzero((later >= 0) & (later % self._sperling_every == 0)).tolist()
-        cuts = sorted({0, first_loaded, *(w + 1 for w in windows), n_rows} & set(range(n_rows + 1)))
-        ints, doubles, scratch, state = self._kernel_state()
-        inputs = [native.pointer(a) for a in (vehicle_outputs, normal_force_N, lateral_force_N,
-                                               generalized_force, out)]
-        nadal, prud = self._nadal, self._prud
-        for start, stop in itertools.pairwise(cuts):
-            loaded = start >= first_loaded
-            ints[:] = (self._k, self._n_sperling, nadal.n, nadal._i, nadal._count, prud.n,
-                       prud._i, prud._count, loaded, self._settle_steps)
-            doubles[:] = (nadal._inv_count, prud._inv_count)
-            scratch[_SCRATCH_WZ] = self.values[_WZ]
-            scratch[_SCRATCH_DQ] = self.values[_DQ] if start else prev_dq
-            scratch[_SCRATCH_LIMIT] = self.prudhomme_limit_N if loaded else prev_limit
-            at = [p + 8 * start * s for p, s in zip(inputs, strides, strict=True)]
-            kernel(at[0], strides[0], at[1], strides[1], at[2], strides[2], at[3], strides[3],
-                   stop - start, *state, at[4], strides[4])
-            self._k = int(ints[0])
-            nadal._i, nadal._count, nadal._inv_count = int(ints[3]), int(ints[4]), float(doubles[0])
-            prud._i, prud._count, prud._inv_count = int(ints[6]), int(ints[7]), float(doubles[1])
-            self.values[...] = out[stop - 1]
-            if stop - 1 in windows:  # the window ends with this step: as `step` evaluates it
-                self._k = k0 + stop - 1
-                self._update_sperling(int((k0 + stop - 1) % self._n_sperling) + 1)
-                out[stop - 1, _WZ] = self.values[_WZ]
-                self._k = k0 + stop
-
-    def _kernel_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, ...]]:
-        """The arrays railcosim_indices reads and updates, and their addresses in its argument
-        order (made once: the arrays are changed in place; a new static load makes them anew)."""
-        cached = self.__dict__.get("_kernel")
-        if cached is None:
-            ints, doubles, scratch = np.zeros(10, np.int64), np.zeros(2), np.zeros(16)
-            params = np.array([self.dt_s, self.speed_mps, self.floor_height_m, self._tilt_g,
-                               *self._bogie_x, self._min_q])
-            q0 = self.static_wheel_load_N if self.static_wheel_load_N is not None else self._inv_q0
-            arrays = (ints, params, doubles, self._accel, self._nadal._ring, self._nadal._sum,
-                      self._prud._ring, self._prud._sum, q0, self._inv_q0,
-                      scratch[_SCRATCH_DQ], scratch[_SCRATCH_LIMIT], scratch[_SCRATCH_WZ],
-                      self._max, self._min_sy)
-            cached = self._kernel = (ints, doubles, scratch, tuple(map(native.pointer, arrays)),
-                                     arrays)
-        return cached[0], cached[1], cached[2], cached[3]
-
-    def _numpy_batch(self, vehicle_outputs: np.ndarray, normal_force_N: np.ndarray,
+    def _batch(self, vehicle_outputs: np.ndarray, normal_force_N: np.ndarray,
                      lateral_force_N: np.ndarray, axle_lateral_N: np.ndarray,
                      out: np.ndarray) -> None:
-        """step_batch in numpy: the same elementwise operations as `step`, the sliding means by
-        `SlidingMean.push_batch`, the maxima folded row by row."""
+        """step_batch: the sliding means by `SlidingMean.push_batch`, the Sperling windows at
+        their steps, the maxima folded row by row."""
         n_rows = len(vehicle_outputs)
         k0 = self._k
         ks = np.arange(k0, k0 + n_rows)
@@ -457,13 +308,21 @@ class IndexCalculator:
         self.step(vehicle_outputs, contact)
         return self.current()
 
-    def constants(self) -> dict[str, Any]:
-        """The fixed limits, as they appear in every /indices message."""
-        return {"limits": {"sperling": self.sperling_limit, "y_over_q": self.nadal_limit,
-                           "delta_q_over_q": self.delta_q_limit}}
+    def limits(self) -> tuple[float, ...]:
+        """The fixed limits (LIMIT_NAMES order), as every /indices message carries them."""
+        return (self.sperling_limit, self.nadal_limit, self.delta_q_limit)
 
     def current(self) -> dict[str, Any]:
-        return merge(nest(VALUE_PATHS, self.values.tolist()), self.constants())
+        """The current values as the nested /indices message (NaN where not yet known)."""
+        message: dict[str, Any] = {}
+        paths = (*VALUE_PATHS, *(f"limits.{n}" for n in LIMIT_NAMES))
+        for path, value in zip(paths, [*self.values.tolist(), *self.limits()], strict=True):
+            *parents, key = path.split(".")
+            node = message
+            for p in parents:
+                node = node.setdefault(p, {})
+            node[key] = value
+        return message
 
     def summary(self) -> dict[str, Any]:
         """Maxima over the run (after `settle_time_s`) and pass/fail against the limits.

@@ -97,3 +97,11 @@ class MonolithicReference:
         for k in range(1, self.substeps + 1):
             self._substep(t_ns * 1e-9 + k * self.dt)
         return record
+
+    def end_record(self, n: int, meanwhile: Callable[[], None] | None = None) -> StepRecord:
+        """The state at t_n after n steps, with its contact (CoSimulation.end_record's signature)."""
+        if meanwhile is not None:
+            meanwhile()
+        return StepRecord(n, n * self.step_ns, np.concatenate([self.u, self.v, self.a]),
+                          self._current, {"exchange_rtt_us": 0.0, "fmu_step_us": 0.0,
+                                          "interface_residual": 0.0, "iterations": 0})

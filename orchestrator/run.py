@@ -10,7 +10,7 @@ import uuid
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -21,9 +21,6 @@ from orchestrator.scenario import Scenario, ScenarioError, load_scenario
 from orchestrator.version import package_version
 from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import VehicleFMU, VehicleFMUError
-
-if TYPE_CHECKING:
-    from orchestrator.recording import StartedRecorder
 
 BODIES = ("carbody", "bogie1", "bogie2", "wheelset1", "wheelset2", "wheelset3", "wheelset4")
 
@@ -56,10 +53,7 @@ class RunResult:
     indices: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
     loop_s: float = 0.0  # time in the step loop (what µs per exchange divide)
-    # steps at which the recorder process's ring was full, so the loop waited, and the time lost:
-    # nonzero means the recording slowed this run down
-    recording_waits: int = 0
-    recording_wait_s: float = 0.0
+    recording_cpu_s: float = 0.0  # the stepping thread's CPU time spent recording
 
     @property
     def ok(self) -> bool:
@@ -234,8 +228,10 @@ class _StepBook:
         if self._recorder is not None:
             self._recorder.record_step(rec.step, rec.time_ns, rec.outputs, contact, rec.cosim,
                                        track_position_m=self._start_m + self._speed_mps * rec.time_ns * 1e-9)
-        self._result.steps_done = rec.step + 1
-        self._progress.update(rec.step + 1)
+        # record n is the state at t_n, booked once step n is done; the last, at the end time,
+        # comes after the last step
+        self._result.steps_done = min(rec.step + 1, self._result.steps_planned)
+        self._progress.update(self._result.steps_done)
 
 
 def _summary_peaks(peak: np.ndarray) -> dict[str, dict[str, float]]:
@@ -248,8 +244,6 @@ def _summary_peaks(peak: np.ndarray) -> dict[str, dict[str, float]]:
 
 def execute(options: RunOptions) -> RunResult:
     """Run a scenario; errors before the first step raise CommandError and write nothing."""
-    from orchestrator.recording import Recorder
-
     try:
         scenario = load_scenario(options.scenario, options.overrides)
     except ScenarioError as exc:
@@ -258,19 +252,12 @@ def execute(options: RunOptions) -> RunResult:
     if options.live_port is not None and not record:
         raise CommandError("--live serves what is recorded: it cannot be combined with --no-record")
     out = resolve_output(scenario, options) if record else None
-    # the recorder process is made first, before the set-up (recording.StartedRecorder says why)
-    recorder_start = Recorder.start_process(out) if out is not None else None
-    try:
-        return _run_scenario(scenario, options, out, recorder_start)
-    finally:
-        if recorder_start is not None:
-            recorder_start.cancel()  # nothing to do once the run's Recorder took it over
+    return _run_scenario(scenario, options, out)
 
 
-def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None,
-                  recorder_start: StartedRecorder | None) -> RunResult:
+def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> RunResult:
     from orchestrator.interface_check import InterfaceError, require_vehicle_interface
-    from orchestrator.recording import Recorder
+    from orchestrator.recording import Recorder, RecordingError
     from track_service.client import TrackServiceError, TrackServiceTimeout
     from vehicle_fmu.build import build_fmu
     from vehicle_fmu.modal import modal_analysis
@@ -302,10 +289,13 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None,
         with _contact_source(scenario, options, track_config, run_id) as (source, session):
             sim, u0 = make_simulator(scenario, fmu, source, M, C, K, gravity)
             live = _StatePublisher(session, run_id) if session is not None else None
-            recorder = Recorder(out, scenario=scenario.data, modal=modal,
-                                versions=versions(fmu_path),
-                                wheelset_x_m=wheelset_positions_m(params),
-                                live_port=options.live_port, started=recorder_start) if out else None
+            try:
+                recorder = Recorder(out, scenario=scenario.data, modal=modal,
+                                    versions=versions(fmu_path),
+                                    wheelset_x_m=wheelset_positions_m(params),
+                                    live_port=options.live_port) if out else None
+            except RecordingError as exc:
+                raise CommandError(str(exc)) from None
             result = RunResult(scenario, out, 0, n_steps, "completed")
             book = _StepBook(scenario, u0, result, progress, recorder, live)
             loop_start = time.perf_counter()
@@ -313,6 +303,8 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None,
                 for n in range(n_steps):
                     # step n − 1 is booked while the contact of step n is computed
                     book.pending = sim.step(n, meanwhile=book.settle)
+                # the state at the end time, so the recording covers the whole run
+                book.pending = sim.end_record(n_steps, meanwhile=book.settle)
                 book.settle()
             except KeyboardInterrupt:
                 result.status, result.message = "interrupted", "interrupted by the user (Ctrl-C)"
@@ -335,10 +327,8 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None,
                 result.peaks = _summary_peaks(book.peak)
                 result.contact_loss_s = book.loss_steps * step_ns * 1e-9
                 if recorder is not None:
-                    result.indices = _indices_summary(recorder)
-                    stats = recorder.stats
-                    result.recording_waits, result.recording_wait_s = (stats.ring_full_waits,
-                                                                       stats.ring_full_wait_s)
+                    result.indices = recorder.indices_summary()
+                    result.recording_cpu_s = recorder.stats.cpu_s
                     recorder.close(summary=summary_dict(result))
     return result
 
@@ -363,15 +353,10 @@ def make_simulator(scenario: Scenario, fmu: VehicleFMU, source: Any, M: np.ndarr
     return sim, u0
 
 
-def _indices_summary(recorder: Any) -> dict[str, Any]:
-    # the recorder process holds the indices: ask it (every step handed over is in them)
-    return dict(recorder.indices_summary())
-
-
 def summary_dict(result: RunResult) -> dict[str, Any]:
     return {"status": result.status, "message": result.message, "steps_done": result.steps_done,
             "steps_planned": result.steps_planned, "wall_s": result.wall_s, "loop_s": result.loop_s,
-            "recording_waits": result.recording_waits, "recording_wait_s": result.recording_wait_s,
+            "recording_cpu_s": result.recording_cpu_s,
             "peaks_from_equilibrium": result.peaks, "contact_loss_s": result.contact_loss_s,
             "indices": result.indices}
 
@@ -429,9 +414,6 @@ def format_summary(result: RunResult) -> str:
         lines.append(f"  {body:<10} " + ", ".join(parts))
     lines.append(f"contact loss: {result.contact_loss_s:.3f} s (any wheel)")
     lines += _format_indices(result.indices)
-    if result.recording_waits:
-        lines.append(f"the recording slowed the run: {result.recording_waits} steps waited for the "
-                     f"recorder process, {result.recording_wait_s:.3f} s in all")
     if result.recording is not None:
         lines.append(f"recording: {result.recording}")
     return "\n".join(lines)

@@ -1,0 +1,333 @@
+"""The MCAP recording of a run, written by the foxglove-sdk, whose channels also feed the live
+WebSocket view (docs/recording.md).
+
+`record_step` keeps a step's raw numbers (FMU outputs, contact buffer, /cosim/step values) in a
+batch; a full batch gets its frames and indices in a few numpy calls and all its messages laid
+out at once (topics.StepLayout), and each `record_step` then hands one step's messages to the
+SDK, so a run's steps are logged while it waits for its next contact. The SDK writes (zstd
+chunks, indexes, summary) on the calling thread. `flush()` every `flush_every_s` of simulated
+time closes the open chunk: a killed run loses at most that much.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import foxglove
+import numpy as np
+import orjson
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from foxglove.messages import SceneUpdate
+
+from orchestrator.indices import IndexCalculator
+from orchestrator.recording import cdr
+from orchestrator.recording.scene import (
+    DEFAULT_GEOMETRY,
+    N_FRAME_VALUES,
+    SceneGeometry,
+    VehicleFrames,
+    scene_update,
+)
+from orchestrator.recording.topics import Columns, StepLayout
+from track_service.result import ARRAY_FIELDS, FIELD_SLICES, ContactResult, ContactValues
+from vehicle_fmu.variables import N_DOF, N_OUTPUTS
+
+JSON_METADATA = ("scenario", "modal", "indices", "summary")
+SCENE_TOPIC = "/scene"
+DEFAULT_BATCH_STEPS = 32
+# zstd level 1: measured against the SDK's default 3 (docs/recording.md, "Measured")
+COMPRESSION_LEVEL = 1
+
+
+class RecordingError(Exception):
+    """The recording cannot be made as asked (a live port that cannot be served, say)."""
+
+
+def json_metadata(values: Mapping[str, Any]) -> dict[str, str]:
+    """An MCAP metadata map (str → str): each top-level key → the JSON text of its value
+    (orjson: a non-finite number becomes null)."""
+    return {str(k): orjson.dumps(v, option=orjson.OPT_SERIALIZE_NUMPY).decode() for k, v in values.items()}
+
+
+def part_path(path: Path) -> Path:
+    return path.with_suffix(path.suffix + ".part")
+
+
+def _scenario_get(scenario: Mapping[str, Any], dotted: str) -> Any:
+    node: Any = scenario
+    for key in dotted.split("."):
+        if not isinstance(node, Mapping) or key not in node:
+            return None
+        node = node[key]
+    return node
+
+
+def _default_index_calculator(scenario: Mapping[str, Any]) -> IndexCalculator:
+    dt = _scenario_get(scenario, "run.communication_step_s")
+    speed_kmh = _scenario_get(scenario, "run.speed_kmh")
+    if dt is None or speed_kmh is None:
+        raise ValueError("Recorder needs index_calculator=..., or a scenario with "
+                         "run.communication_step_s and run.speed_kmh to build one")
+    return IndexCalculator(float(dt), float(speed_kmh) / 3.6)
+
+
+def _check_cosim(cosim: Mapping[str, Any]) -> tuple[str, ...]:
+    for key, value in cosim.items():
+        if (key in ("step", "time") or not key.isidentifier()
+                or not isinstance(value, int | float | np.integer | np.floating)):
+            raise ValueError(f"/cosim/step field {key!r}={value!r}: expected a number under "
+                             "a name (an identifier) other than 'step' or 'time'")
+    return tuple(cosim)
+
+
+def contact_buffer(contact: ContactResult | ContactValues) -> np.ndarray:
+    """Every array field of the contact in one float64 buffer (track_service.result's layout)."""
+    packed = contact.packed()
+    if packed is not None:
+        return packed
+    return np.concatenate([np.asarray(getattr(contact, name), dtype=np.float64).ravel()
+                           for name in ARRAY_FIELDS])
+
+
+@dataclass
+class RecordingStats:
+    steps: int  # steps recorded
+    messages: int  # messages handed to the writer
+    cpu_s: float  # this thread's CPU time in record_step, flush and close
+
+
+def _start_live(port: int, host: str, context: foxglove.Context) -> Any:
+    if not 0 <= port <= 65535:
+        raise RecordingError(f"--live port {port}: a TCP port is 0..65535")
+    try:
+        return foxglove.start_server(name="railcosim", host=host, port=port, context=context)
+    except Exception as exc:  # the SDK raises its own error type for a port it cannot bind
+        raise RecordingError(f"--live port {port} on {host}: cannot serve it ({exc})") from None
+
+
+class Recorder:
+    """Writes one run to one MCAP file (`<path>.part` until `close()` renames it). Use as a
+    context manager or call `close()`."""
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        scenario: Mapping[str, Any],
+        modal: Mapping[str, Any],
+        versions: Mapping[str, str],
+        wheelset_x_m: Sequence[float] = (8.8, 6.2, -6.2, -8.8),
+        flush_every_s: float = 1.0,
+        index_calculator: IndexCalculator | None = None,
+        motion_scale: float = 1.0,
+        geometry: SceneGeometry = DEFAULT_GEOMETRY,
+        batch_steps: int = DEFAULT_BATCH_STEPS,
+        live_port: int | None = None,
+        live_host: str = "127.0.0.1",
+    ) -> None:
+        """`index_calculator` defaults to one built from scenario run.communication_step_s and
+        run.speed_kmh (static wheel loads from the first step). `motion_scale` exaggerates the
+        DOFs in /tf for viewing only. `live_port`: also serve every message to Foxglove over its
+        WebSocket protocol there (0: any free port; `live_port` then tells which); a port that
+        cannot be served raises RecordingError before any file is made."""
+        cpu0 = time.thread_time()
+        self.path = Path(path)
+        self.part_path = part_path(self.path)
+        self.indices = index_calculator or _default_index_calculator(scenario)
+        self._frames = VehicleFrames(wheelset_x_m, geometry, motion_scale)
+        self._wheelset_x_m = tuple(map(float, wheelset_x_m))
+        self._flush_every_ns = round(flush_every_s * 1e9)
+        self._batch_steps = max(1, int(batch_steps))
+        self._context = foxglove.Context()
+        self._server = None if live_port is None else _start_live(live_port, live_host, self._context)
+        self.live_port = None if self._server is None else self._server.port
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=COMPRESSION_LEVEL,
+                                   compression_threads=0, profile="")
+        self._writer = foxglove.open_mcap(self.part_path, allow_overwrite=True, context=self._context,
+                                          writer_options=options)
+        self._writer.write_metadata("scenario", json_metadata(scenario))
+        self._writer.write_metadata("modal", json_metadata(modal))
+        self._writer.write_metadata("versions", {str(k): str(v) for k, v in versions.items()})
+        track_length = _scenario_get(scenario, "run.track_length_m")
+        self._scene_bytes = scene_update(300.0 if track_length is None else float(track_length),
+                                         geometry).encode()
+        self._scene = foxglove.Channel(SCENE_TOPIC, schema=SceneUpdate.get_schema(),
+                                       message_encoding="protobuf", context=self._context)
+
+        self._layout: StepLayout | None = None  # made at the first step: it needs the cosim keys
+        self._channels: list[foxglove.Channel] = []
+        self._cosim_keys: tuple[str, ...] = ()
+        self._pending: deque[tuple[bytes, list[int], int]] = deque()  # encoded, not yet logged
+        self._rows = 0  # raw steps in the batch
+        self._steps = self._messages = 0
+        self._last_time_ns = -1
+        self._next_flush_ns = 0
+        self._closed = False
+        self._cpu_s = time.thread_time() - cpu0
+
+    # -- per step --------------------------------------------------------------------------
+
+    def record_step(self, step: int, time_ns: int, vehicle_outputs: np.ndarray,
+                    contact: ContactResult | ContactValues, cosim: Mapping[str, float | int], *,
+                    track_position_m: float | None = None) -> None:
+        """Record every topic for step `step` at simulation time `time_ns` (ns since the start).
+
+        `track_position_m` is the car body centre's position along the track (x of the frames in
+        /tf); None means speed × time. Every check happens here, before the step is kept."""
+        cpu0 = time.thread_time()
+        if self._closed:
+            raise RuntimeError("record_step after close()")
+        if time_ns <= self._last_time_ns:
+            raise ValueError(f"time_ns must increase: {time_ns} after {self._last_time_ns}")
+        outputs = np.asarray(vehicle_outputs, dtype=np.float64)
+        if outputs.shape != (N_OUTPUTS,):
+            raise ValueError(f"vehicle_outputs must have shape ({N_OUTPUTS},), got {outputs.shape}")
+        if self._layout is None:
+            self._start(_check_cosim(cosim))
+        elif cosim.keys() != set(self._cosim_keys):
+            raise ValueError(f"/cosim/step keys changed: expected {sorted(self._cosim_keys)}, "
+                             f"got {sorted(cosim)}")
+        cols = self._cols
+        row = self._values[self._rows]
+        row[:N_OUTPUTS] = outputs
+        row[cols.contact:cols.frames] = contact_buffer(contact)
+        row[cols.time] = time_ns * 1e-9
+        row[cols.cosim:] = [cosim[k] for k in self._cosim_keys]
+        self._time_ns[self._rows] = time_ns
+        self._step_index[self._rows] = step
+        self._position[self._rows] = (self.indices.speed_mps * time_ns * 1e-9 if track_position_m is None
+                                      else track_position_m)
+        self._rows += 1
+        self._last_time_ns = time_ns
+        self._steps += 1
+        if self._rows == self._batch_steps:
+            self._encode()
+        if time_ns >= self._next_flush_ns:
+            self._flush()
+            self._next_flush_ns = time_ns + self._flush_every_ns
+        elif self._pending:
+            self._log_one()
+        self._cpu_s += time.thread_time() - cpu0
+
+    def _start(self, keys: tuple[str, ...]) -> None:
+        self._cosim_keys = keys
+        self._layout = layout = StepLayout(keys, self._wheelset_x_m, self._batch_steps)
+        self._cols: Columns = layout.columns
+        self._values = np.zeros((self._batch_steps, self._cols.width))
+        self._values[:, self._cols.limits:self._cols.time] = self.indices.limits()
+        self._time_ns = np.zeros(self._batch_steps, np.int64)
+        self._step_index = np.zeros(self._batch_steps, np.int64)
+        self._position = np.zeros(self._batch_steps)
+        for topic in layout.topics:
+            schema = foxglove.Schema(name=topic.struct.type_name, encoding="ros2msg",
+                                     data=cdr.schema_text(topic.struct).encode())
+            self._channels.append(foxglove.Channel(topic.topic, schema=schema, message_encoding="cdr",
+                                                   context=self._context, metadata=topic.metadata))
+        self._spans = list(zip(self._channels, layout.starts, layout.sizes, strict=True))
+
+    def _encode(self) -> None:
+        """The frames and indices of the batch's steps, then their messages, queued to be logged."""
+        n = self._rows
+        if n == 0:
+            return
+        cols, values = self._cols, self._values[:n]
+        self._frames.values(values[:, :N_DOF], self._position[:n],
+                            values[:, cols.frames:cols.frames + N_FRAME_VALUES])
+        contact = values[:, cols.contact:cols.frames]
+
+        def field(name: str, shape: tuple[int, ...]) -> np.ndarray:
+            return contact[:, FIELD_SLICES[name]].reshape(n, *shape)
+
+        self.indices.step_batch(values[:, :N_OUTPUTS], field("normal_force_N", (4, 2)),
+                                field("lateral_force_N", (4, 2)), field("generalized_force", (4, 4)),
+                                values[:, cols.indices:cols.limits])
+        assert self._layout is not None
+        data = self._layout.encode(values, self._time_ns[:n], self._step_index[:n])
+        self._pending.append((data, self._time_ns[:n].tolist(), 0))
+        self._rows = 0
+
+    def _log_one(self) -> None:
+        data, times, k = self._pending[0]
+        base = k * self._layout.frame_size  # type: ignore[union-attr]
+        log_time = times[k]
+        for channel, start, size in self._spans:
+            channel.log(data[base + start:base + start + size], log_time=log_time)
+        self._scene.log(self._scene_bytes, log_time=log_time)
+        self._messages += len(self._spans) + 1
+        if k + 1 == len(times):
+            self._pending.popleft()
+        else:
+            self._pending[0] = (data, times, k + 1)
+
+    def _flush(self) -> None:
+        self._encode()
+        while self._pending:
+            self._log_one()
+        self._writer.flush()
+
+    # -- end -------------------------------------------------------------------------------
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def message_count(self) -> int:
+        """Messages handed to the writer so far (a step's messages follow it by up to two batches)."""
+        return self._messages
+
+    @property
+    def stats(self) -> RecordingStats:
+        return RecordingStats(self._steps, self._messages, self._cpu_s)
+
+    def indices_summary(self) -> dict[str, Any]:
+        """The index summary (maxima and verdicts) over every step recorded so far."""
+        if not self._closed:
+            self._encode()
+        return self.indices.summary()
+
+    def flush(self) -> None:
+        """Write every step recorded so far and close the open chunk (no fsync)."""
+        if not self._closed:
+            cpu0 = time.thread_time()
+            self._flush()
+            self._cpu_s += time.thread_time() - cpu0
+
+    def close(self, summary: Mapping[str, Any] | None = None) -> None:
+        """Write every step, the index summary (and `summary` if given), finish the file and
+        rename .part → path. Idempotent: later calls do nothing."""
+        if self._closed:
+            return
+        cpu0 = time.thread_time()
+        self._closed = True
+        try:
+            self._flush()
+            self._writer.write_metadata("indices", json_metadata(self.indices.summary()))
+            if summary is not None:
+                self._writer.write_metadata("summary", json_metadata(summary))
+            self._writer.close()
+        finally:
+            for channel in (*self._channels, self._scene):
+                channel.close()
+            if self._server is not None:
+                self._server.stop()
+        os.replace(self.part_path, self.path)
+        self._cpu_s += time.thread_time() - cpu0
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        # an aborted run still leaves a valid file, marked as such
+        self.close(None if exc is None else {"status": "aborted", "error": repr(exc)})
+
