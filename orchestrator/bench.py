@@ -41,6 +41,7 @@ OVERHEAD_PAIRS = 5  # runs with and without recording for the recording overhead
 # stolen CPU share above which the timing ratios are the host's (docs/performance.md)
 NOISY_STEAL = 0.10
 RECORDED = {"monolithic", "in-process", "zenoh-one-process", "zenoh-two-process", "libcosim"}
+NO_RECORDING = ("zenoh-two-process-no-recording", "in-process-no-recording")
 
 
 def peak_rss_mb() -> float:
@@ -100,7 +101,8 @@ def _run_row(row: str, scenario: str, overrides: Sequence[str], out: Path,
         raise RuntimeError(f"{row}: {result.status}: {result.message}")
     return {"wall_s": wall, "steps": result.steps_done,
             "sim_s": result.steps_done * result.scenario.step_ns * 1e-9,
-            "us_per_exchange": result.loop_s / result.steps_done * 1e6}
+            "us_per_exchange": result.loop_s / result.steps_done * 1e6,
+            "cpu_s": result.cpu_s}
 
 
 def _simulate_fmu_row(scenario_name: str, overrides: Sequence[str]) -> dict[str, Any]:
@@ -129,7 +131,7 @@ def _libcosim_row(scenario_name: str, overrides: Sequence[str], out: Path) -> di
 
 def child_main(argv: Sequence[str]) -> int:
     parser = argparse.ArgumentParser(prog="python -m orchestrator.bench")
-    parser.add_argument("row", choices=(*ROWS, "zenoh-two-process-no-recording"))
+    parser.add_argument("row", choices=(*ROWS, *NO_RECORDING))
     parser.add_argument("--scenario", default="default")
     parser.add_argument("--set", action="append", default=[], dest="overrides")
     parser.add_argument("--out", type=Path, required=True)
@@ -138,8 +140,9 @@ def child_main(argv: Sequence[str]) -> int:
         data = _simulate_fmu_row(args.scenario, args.overrides)
     elif args.row == "libcosim":
         data = _libcosim_row(args.scenario, args.overrides, args.out)
-    elif args.row == "zenoh-two-process-no-recording":
-        data = _run_row("zenoh-two-process", args.scenario, args.overrides, args.out, record=False)
+    elif args.row in NO_RECORDING:
+        data = _run_row(args.row.removesuffix("-no-recording"), args.scenario, args.overrides,
+                        args.out, record=False)
     else:
         data = _run_row(args.row, args.scenario, args.overrides, args.out, record=True)
     data["peak_rss_mb"] = peak_rss_mb()
@@ -212,13 +215,11 @@ def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
 def recorded_fmu_step_us(path: Path) -> float:
     """Median over a recording's steps of the orchestrator's FMU step (inputs, doStep, outputs),
     as /cosim/step records it, for the target against the raw-call floor."""
-    import orjson
-    from mcap.reader import make_reader
+    from orchestrator.recording import read_recording
 
-    with open(path, "rb") as f:
-        values = [orjson.loads(m.data)["fmu_step_us"]
-                  for _, _, m in make_reader(f).iter_messages(topics=["/cosim/step"])]
-    return float(np.median(values))
+    cosim = read_recording(path, ["/cosim/step"])["/cosim/step"]
+    # the last record is the end state, with no doStep (iterations 0)
+    return float(np.median(cosim["fmu_step_us"][cosim["iterations"] > 0]))
 
 
 # ---------------------------------------------------------------- the table
@@ -282,6 +283,20 @@ def run_bench(scenario: str = "default", overrides: Sequence[str] = (), rows: Se
             out["zenoh_two_process_without_recording"] = median_bare
             out["recording_overhead_walls"] = {"with": [r["wall_s"] for r in with_rec],
                                                "without": [r["wall_s"] for r in bare]}
+        if "in-process" in rows:
+            # the CPU recording costs: the stepping thread's CPU time, from the loop's start to
+            # the file's end, with and without recording, in-process (nothing else runs there)
+            if progress:
+                print(f"bench: in-process with and without recording, {OVERHEAD_PAIRS} pairs …",
+                      file=sys.stderr, flush=True)
+            cpu_with, cpu_without = [], []
+            for _ in range(OVERHEAD_PAIRS):
+                cpu_without.append(_child("in-process-no-recording", scenario, overrides,
+                                          Path(tmp) / "norec.mcap")["cpu_s"])
+                cpu_with.append(_child("in-process", scenario, overrides, Path(tmp) / "rec.mcap")["cpu_s"])
+            out["recording_cpu_us_per_step"] = ((statistics.median(cpu_with) - statistics.median(cpu_without))
+                                                / (resolved.n_steps + 1) * 1e6)
+            out["recording_cpu_s"] = {"with": cpu_with, "without": cpu_without}
         if "zenoh-two-process" in recordings:
             out["orchestrator_fmu_step_us"] = recorded_fmu_step_us(recordings["zenoh-two-process"])
         if "monolithic" in recordings:
@@ -333,9 +348,12 @@ def targets(b: dict[str, Any]) -> list[dict[str, Any]]:
         checks.append({"target": "orchestrator's FMU step <= 2 x the raw-call floor",
                        "value": b["orchestrator_fmu_step_us"], "limit": 2.0 * b["fmu_step_us"],
                        "met": b["orchestrator_fmu_step_us"] <= 2.0 * b["fmu_step_us"]})
+    if "recording_cpu_us_per_step" in b:
+        checks.append({"target": "recording CPU <= 40 µs per step", "value": b["recording_cpu_us_per_step"],
+                       "met": b["recording_cpu_us_per_step"] <= 40.0})
     if "recording_overhead" in b:
-        checks.append({"target": "recording adds <= 25 %", "value": b["recording_overhead"],
-                       "met": b["recording_overhead"] <= 0.25})
+        checks.append({"target": "recording adds <= 10 % to the two-process wall time",
+                       "value": b["recording_overhead"], "met": b["recording_overhead"] <= 0.10})
     return checks
 
 
@@ -358,6 +376,9 @@ def format_table(b: dict[str, Any]) -> str:
         lines.append(f"recording overhead (zenoh-two-process with vs without, medians of {OVERHEAD_PAIRS} "
                      f"runs each): {100 * b['recording_overhead']:.0f} % of the wall time, "
                      f"{100 * b['recording_overhead_loop']:.0f} % of the stepping loop")
+    if "recording_cpu_us_per_step" in b:
+        lines.append(f"recording CPU (in-process, the stepping thread with vs without, medians of "
+                     f"{OVERHEAD_PAIRS} runs each): {b['recording_cpu_us_per_step']:.1f} µs per step")
     if b.get("cpu_steal_fraction") is not None:
         lines.append(f"CPU time stolen by the hypervisor while those runs wanted the CPUs: "
                      f"{100 * b['cpu_steal_fraction']:.0f} % (0 on a machine of one's own; the "

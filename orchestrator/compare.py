@@ -71,33 +71,23 @@ def simulate(scenario: Scenario) -> Trace:
 def trace_from_recording(path: Path, normal_forces: bool = True) -> Trace:
     """Displacements (and, unless told not to, normal forces) of every step of a recording.
 
-    The one reader of recorded trajectories (the bench, the sweep, the tests); orjson, and only
-    the topics needed, because a sweep reads every case back."""
-    import orjson
-    from mcap.reader import make_reader
-
+    The one reader of recorded trajectories (the bench, the sweep, the tests), through
+    `read_recording`, and only the topics needed, because a sweep reads every case back."""
+    from orchestrator.recording import read_recording
     from orchestrator.run import BODIES
 
-    columns = {f"/vehicle/{body}": [(i, name.split(".")[1]) for i, name in enumerate(v.DOF_NAMES)
-                                    if name.startswith(body + ".")] for body in BODIES}
-    contact = {f"/contact/wheelset{w + 1}": w for w in range(4)} if normal_forces else {}
-    disp: dict[int, np.ndarray] = {}
-    normal: dict[int, np.ndarray] = {}
-    with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(topics=[*columns, *contact]):
-            data = orjson.loads(message.data)
-            if channel.topic in columns:
-                row = disp.setdefault(message.log_time, np.full(v.N_DOF, np.nan))
-                for i, dof in columns[channel.topic]:
-                    row[i] = data[dof]
-            else:
-                forces = normal.setdefault(message.log_time, np.zeros((4, 2)))
-                forces[contact[channel.topic]] = (data["left"]["normal_force"],
-                                                  data["right"]["normal_force"])
-    times = np.array(sorted(disp), dtype=np.int64)
-    displacement = np.array([disp[t] for t in times]).reshape(-1, v.N_DOF)
-    forces = (np.array([normal[t] for t in times]).reshape(-1, 4, 2) if normal_forces
-              else np.zeros((len(times), 4, 2)))
+    vehicle = [f"/vehicle/{body}" for body in BODIES]
+    contact = [f"/contact/wheelset{w + 1}" for w in range(4)] if normal_forces else []
+    recording = read_recording(path, [*vehicle, *contact])
+    times = recording[vehicle[0]]["log_time_ns"]
+    displacement = np.empty((len(times), v.N_DOF))
+    for i, name in enumerate(v.DOF_NAMES):
+        body, dof = name.split(".")
+        displacement[:, i] = recording[f"/vehicle/{body}"][dof]
+    forces = np.zeros((len(times), 4, 2))
+    for w, topic in enumerate(contact):
+        forces[:, w, 0] = recording[topic]["left.normal_force"]
+        forces[:, w, 1] = recording[topic]["right.normal_force"]
     return Trace(times - times[0], displacement, forces)
 
 

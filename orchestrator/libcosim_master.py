@@ -83,6 +83,11 @@ def run_libcosim(scenario_name: str, overrides: Sequence[str], out: Path) -> dic
             override.slave_real_values(slave, input_vrs, inputs.tolist())
             execution.step(1)
             outputs = np.array(observer.last_real_values(slave, output_vrs))
+        # the state at the end time, as a run records it
+        t_ns = scenario.n_steps * scenario.step_ns
+        disp, vel = wheelset_kinematics(outputs)
+        recorder.record_step(scenario.n_steps, t_ns, outputs,
+                             source.contact(scenario.n_steps, t_ns, t_ns + scenario.step_ns, disp, vel), {})
     loop_s = time.perf_counter() - loop_start
     return {"wall_s": time.perf_counter() - t0, "steps": scenario.n_steps,
             "sim_s": scenario.n_steps * scenario.step_ns * 1e-9,

@@ -1,15 +1,14 @@
 """The orchestrator's native kernels, compiled on first use into one library, loaded with ctypes:
-the recording's (recording_kernels.c) and the master's per-step ones (master_kernels.c).
+the master's per-step ones (master_kernels.c).
 
-Each is the exact counterpart of Python code that stays as the fallback: the record fill of
-mcap_format, the batch frames and indices, a CRC-32 by carry-less multiplication for the mcap
-Writer (`use_fast_crc`); the FMU step with its inputs and prediction and the read of the
-contact reply awaited (orchestrator/native_step.py). Built like the vehicle FMU: with the C
-compiler of the machine (`$CC`, else `cc`), cached by a hash of the sources and flags under the
-railcosim cache directory (RAILCOSIM_CACHE, else $XDG_CACHE_HOME/railcosim or ~/.cache/railcosim,
-as vehicle_fmu.build), so a machine compiles it once (~0.5 s). Whatever goes wrong (no compiler,
-a failed build, not POSIX, RAILCOSIM_NATIVE=0) the Python code runs instead, which gives the same
-bytes and the same trajectory; `status()` says which one runs and why.
+Each is the exact counterpart of Python code that stays as the fallback: the FMU step with its
+inputs and prediction and the read of the contact reply awaited (orchestrator/native_step.py).
+Built like the vehicle FMU: with the C compiler of the machine (`$CC`, else `cc`), cached by a
+hash of the sources and flags under the railcosim cache directory (RAILCOSIM_CACHE, else
+$XDG_CACHE_HOME/railcosim or ~/.cache/railcosim, as vehicle_fmu.build), so a machine compiles
+it once (~0.5 s). Whatever goes wrong (no compiler, a failed build, not POSIX,
+RAILCOSIM_NATIVE=0) the Python code runs instead, which gives the same trajectory; `status()`
+says which one runs and why.
 """
 
 from __future__ import annotations
@@ -25,40 +24,20 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from vehicle_fmu.build import cache_dir  # the one railcosim cache, beside the FMU builds
 
-SOURCES = tuple(Path(__file__).with_name(name) for name in ("recording_kernels.c",
-                                                             "master_kernels.c"))
+SOURCES = (Path(__file__).with_name("master_kernels.c"),)
 # -ffp-contract=off: no fused multiply-adds, every operation rounded as numpy and Python round it
 _FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-ffp-contract=off", "-Wall", "-Wextra",
           "-Werror")
 _I64, _PTR, _F64 = ctypes.c_int64, ctypes.c_void_p, ctypes.c_double
 _SIGNATURES: dict[str, tuple[Any, list[Any]]] = {
-    "railcosim_fill_records": (_I64, [
-        ctypes.c_char_p, _I64, _I64,            # text, text_len, n_numbers
-        _PTR, _I64, ctypes.c_char_p, _PTR, _PTR,  # ops, n_ops, pool, const_off, const_len
-        _PTR, _I64,                             # flags, n_flags
-        ctypes.c_char_p, _PTR,                  # whole, whole_off
-        _PTR, _PTR, _PTR, _PTR, _I64, _I64,     # modes, steps, ivals, kinds, n_values, value_base
-        _PTR, _I64,                             # channels, n_msgs
-        _PTR, _PTR, _I64,                       # log_times, sequences, n_steps
-        _PTR, _PTR, _I64, _PTR, _PTR]),         # tok, out, out_cap, rec_off, rec_len
-    "railcosim_frames": (None, [_PTR, _I64, _PTR, _I64, _PTR, _PTR, _F64, _PTR, _I64]),
-    "railcosim_indices": (None, [_PTR, _I64, _PTR, _I64, _PTR, _I64, _PTR, _I64, _I64,
-                                 *[_PTR] * 16, _I64]),
-    "railcosim_crc32": (ctypes.c_uint32, [ctypes.c_uint32, ctypes.c_char_p, ctypes.c_size_t]),
-    "railcosim_crc32_fast": (ctypes.c_int, []),
     "railcosim_master_step": (_I64, [_PTR, _PTR, _PTR, _PTR, _I64, _PTR, _PTR, _PTR, _PTR]),
     "railcosim_read_reply": (_I64, [ctypes.c_char_p, _I64, ctypes.c_char_p, _I64, _I64, _I64,
                                     _I64, _PTR, _PTR]),
 }
 # Called with the GIL kept (as VehicleFMU binds the FMU's per-step functions: a step of tens of µs
-# that lets a Zenoh callback thread take the GIL makes the stepping thread wait far longer); the
-# recording's kernels release it (recorded in-process, they run on a worker thread, and the
-# stepping thread goes on meanwhile).
-_KEEP_GIL = frozenset({"railcosim_master_step", "railcosim_read_reply"})
+# that lets a Zenoh callback thread take the GIL makes the stepping thread wait far longer).
 _state: dict[str, Any] = {}
 
 
@@ -93,10 +72,10 @@ def _load() -> Any:
     path = library_path()
     if not path.exists():
         _build(path)
-    released, kept = ctypes.CDLL(str(path)), ctypes.PyDLL(str(path))  # one library, two bindings
+    kept = ctypes.PyDLL(str(path))
     functions = {}
     for name, (restype, argtypes) in _SIGNATURES.items():
-        fn = getattr(kept if name in _KEEP_GIL else released, name)
+        fn = getattr(kept, name)
         fn.restype, fn.argtypes = restype, argtypes
         functions[name] = fn
     return types.SimpleNamespace(**functions)
@@ -113,14 +92,9 @@ def library() -> Any:
 
 
 def function(name: str) -> Any:
-    """One kernel (recording_kernels.c, master_kernels.c), or None."""
+    """One kernel (master_kernels.c), or None."""
     lib = library()
     return None if lib is None else getattr(lib, name)
-
-
-def fill_records() -> Any:
-    """The record fill (see recording_kernels.c), or None."""
-    return function("railcosim_fill_records")
 
 
 def status() -> str:
@@ -139,23 +113,6 @@ def pointer(a: Any) -> int:
         return int(a.__array_interface__["data"][0])
 
 
-_F64_DTYPE = np.dtype(np.float64)
-_INNER: dict[tuple[int, ...], tuple[int, ...]] = {}
-
-
-def rows(a: Any, row: tuple[int, ...]) -> int | None:
-    """The row stride (in float64) of a float64 array whose rows are C-contiguous arrays of
-    shape `row`, else None (the kernel cannot take it as it is)."""
-    inner = _INNER.get(row)
-    if inner is None:
-        inner = _INNER[row] = tuple(8 * int(np.prod(row[i + 1:], dtype=np.int64))
-                                    for i in range(len(row)))
-    strides = a.strides
-    if a.dtype != _F64_DTYPE or a.shape[1:] != row or strides[1:] != inner or strides[0] % 8:
-        return None
-    return strides[0] // 8
-
-
 @contextlib.contextmanager
 def python_only() -> Iterator[None]:
     """Run the Python fallbacks inside the block (tests compare them with the kernels)."""
@@ -166,35 +123,3 @@ def python_only() -> Iterator[None]:
     finally:
         _state.clear()
         _state.update(saved)
-
-
-class _FastCrc:
-    """Stands in for the `zlib` module inside mcap.writer, which only calls zlib.crc32."""
-
-    def __init__(self, crc32: Any) -> None:
-        self._crc32 = crc32
-
-    def crc32(self, data: Any, value: int = 0) -> int:
-        if type(data) is not bytes:  # mcap.writer passes bytes; anything else is copied once
-            data = bytes(data)
-        return int(self._crc32(value & 0xFFFFFFFF, data, len(data)))
-
-
-def fast_crc() -> _FastCrc | None:
-    """recording_kernels.c's CRC-32 with zlib.crc32's interface, where this CPU has PCLMULQDQ
-    (else None: zlib's is faster than a table)."""
-    lib = library()
-    if lib is None or not lib.railcosim_crc32_fast():
-        return None
-    return _FastCrc(lib.railcosim_crc32)
-
-
-def use_fast_crc() -> bool:
-    """Make every mcap Writer of this process compute its CRCs with `fast_crc` (the same values
-    as zlib.crc32) where it can; the recorder process calls it. Returns whether it did."""
-    import mcap.writer
-
-    crc = fast_crc()
-    if crc is not None:
-        mcap.writer.zlib = crc  # type: ignore[attr-defined]
-    return crc is not None

@@ -53,7 +53,8 @@ class RunResult:
     indices: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
     loop_s: float = 0.0  # time in the step loop (what µs per exchange divide)
-    recording_cpu_s: float = 0.0  # the stepping thread's CPU time spent recording
+    cpu_s: float = 0.0  # the stepping thread's CPU time from the loop's start to the recording's end
+    recording_s: float = 0.0  # the stepping thread's time in the recorder (all of it CPU work)
 
     @property
     def ok(self) -> bool:
@@ -298,7 +299,7 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
                 raise CommandError(str(exc)) from None
             result = RunResult(scenario, out, 0, n_steps, "completed")
             book = _StepBook(scenario, u0, result, progress, recorder, live)
-            loop_start = time.perf_counter()
+            loop_start, loop_cpu_start = time.perf_counter(), time.thread_time()
             try:
                 for n in range(n_steps):
                     # step n − 1 is booked while the contact of step n is computed
@@ -328,8 +329,9 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
                 result.contact_loss_s = book.loss_steps * step_ns * 1e-9
                 if recorder is not None:
                     result.indices = recorder.indices_summary()
-                    result.recording_cpu_s = recorder.stats.cpu_s
+                    result.recording_s = recorder.stats.busy_s
                     recorder.close(summary=summary_dict(result))
+                result.cpu_s = time.thread_time() - loop_cpu_start
     return result
 
 
@@ -356,7 +358,7 @@ def make_simulator(scenario: Scenario, fmu: VehicleFMU, source: Any, M: np.ndarr
 def summary_dict(result: RunResult) -> dict[str, Any]:
     return {"status": result.status, "message": result.message, "steps_done": result.steps_done,
             "steps_planned": result.steps_planned, "wall_s": result.wall_s, "loop_s": result.loop_s,
-            "recording_cpu_s": result.recording_cpu_s,
+            "recording_s": result.recording_s,
             "peaks_from_equilibrium": result.peaks, "contact_loss_s": result.contact_loss_s,
             "indices": result.indices}
 

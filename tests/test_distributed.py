@@ -176,7 +176,8 @@ def test_other_processes_can_watch_the_vehicle_state_live(tmp_path: Path) -> Non
             sub.undeclare()
     assert result.ok
     trace = trace_from_recording(out)
-    assert len(states) == result.steps_done == len(trace.time_ns)
+    # every step's state and the end state (the recording's last record)
+    assert len(states) == result.steps_done + 1 == len(trace.time_ns)
     steps = [s.header.step for s in states]
-    assert steps == sorted(steps) == list(range(result.steps_done))
+    assert steps == sorted(steps) == list(range(result.steps_done + 1))
     np.testing.assert_array_equal(np.array([s.displacement for s in states]), trace.displacement)

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from synthetic import synthetic_step
 
 from orchestrator.indices import (
     IndexCalculator,
@@ -14,7 +15,6 @@ from orchestrator.indices import (
     prudhomme_limit_N,
     window_samples,
 )
-from orchestrator.recording_bench import synthetic_step
 from orchestrator.sperling import SpectralWz, weighting, wz_classic, wz_harmonic_spectral
 from track_service.result import ContactResult
 

@@ -11,8 +11,11 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from orchestrator.recording import cdr
+from orchestrator.recording.topics import VEHICLE_BODY
 from orchestrator.run import RunOptions, execute
 
 pytest.importorskip("foxglove")
@@ -97,10 +100,28 @@ def test_live_run_advertises_the_recorded_topics_and_streams_them(tmp_path: Path
             opcode, payload = ws.frame()
             if opcode == 2:
                 break
-        assert payload[0] == 1  # messageData
-        body = json.loads(payload[1 + 4 + 8:])
-        assert {"z", "roll", "pitch", "z_accel"} <= set(body)
+        assert payload[0] == 1  # messageData: opcode, subscription id, log time, the message
+        body = np.frombuffer(payload[1 + 4 + 8:], dtype=cdr.layout(VEHICLE_BODY).dtype)[0]
+        assert body["z"] == pytest.approx(-0.19, abs=0.01)  # the car body at static equilibrium
     finally:
         run.join(120)
     assert results and results[0].ok
     assert out.exists()
+
+
+def test_a_live_port_in_use_is_one_line_and_no_file(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    out = tmp_path / "sub" / "never.mcap"
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        proc = subprocess.run([sys.executable, "-m", "orchestrator", "run", "default", "--out", str(out),
+                               "--live", str(port), "--set", "run.track_length_m=1"],
+                              capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().count("\n") == 0 and f"--live port {port}" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not out.exists() and not out.with_suffix(".mcap.part").exists()

@@ -99,7 +99,7 @@ def test_an_fmu_error_in_the_compiled_step_raises_with_the_fmus_message(fmu3_pat
 
 
 def test_a_recording_takes_the_contact_values_as_it_takes_their_contact_result() -> None:
-    from orchestrator.step_batch import RAW_FLOATS, copy_step
+    from orchestrator.recording.writer import contact_buffer
     from track_service.result import ContactValues
 
     model = TrackModel.from_config(load_scenario("default").track_config(wheelset_positions_m({})))
@@ -109,11 +109,8 @@ def test_a_recording_takes_the_contact_values_as_it_takes_their_contact_result()
     values = ContactValues.of(model.evaluate(4, 0.3, 0.31, q, rate))
     fresh = ContactValues(values.step, values.time_s, values.end_time_s, values.values.copy(),
                           values.in_contact.copy())  # as the reply reader makes them
-    outputs = np.random.default_rng(5).normal(size=75)
-    from_values, from_result = np.empty(RAW_FLOATS), np.empty(RAW_FLOATS)
-    copy_step(outputs, fresh, from_values)
-    copy_step(outputs, fresh.result(), from_result)
-    assert from_values.tobytes() == from_result.tobytes()
+    from_values = contact_buffer(fresh).copy()
+    assert from_values.tobytes() == contact_buffer(fresh.result()).tobytes()
     assert not fresh.in_contact.all() and fresh.in_contact.any()
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
-import json
 import math
 import os
 import signal
@@ -15,12 +13,12 @@ import time
 import zipfile
 from pathlib import Path
 
-import jsonschema
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
 from orchestrator.errors import CommandError
+from orchestrator.recording import read_json_metadata, read_recording
 from orchestrator.run import RunOptions, execute
 from orchestrator.scenario import ScenarioError, load_scenario, packaged_scenarios
 
@@ -31,18 +29,16 @@ TOPICS = ({f"/vehicle/{b}" for b in ("carbody", "bogie1", "bogie2")}
           | {"/cosim/step", "/indices", "/tf", "/scene"})
 
 
-def _read(path: Path) -> tuple[dict[str, list], dict[str, dict], dict]:
-    messages: dict[str, list] = {}
-    schemas: dict[str, dict] = {}
+def _read(path: Path) -> tuple[dict[str, list[int]], dict[str, dict[str, np.ndarray]], dict]:
+    """Log times by topic (file order), the CDR topics' fields (read_recording), the metadata."""
+    times: dict[str, list[int]] = {}
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
-            messages.setdefault(channel.topic, []).append((message.log_time, message.data))
-            schemas[channel.topic] = json.loads(schema.data)
-        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-    assert summary is not None and summary.statistics.message_count == sum(map(len, messages.values()))
-    return messages, schemas, metadata
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            times.setdefault(channel.topic, []).append(message.log_time)
+    assert summary is not None and summary.statistics.message_count == sum(map(len, times.values()))
+    return times, read_recording(path), read_json_metadata(path)
 
 
 @pytest.mark.integration
@@ -52,19 +48,20 @@ def test_run_over_in_process_zenoh_records_every_topic_every_step(tmp_path: Path
     assert result.ok, result.message
     step_s = load_scenario("default").run["communication_step_s"]
     assert result.steps_done == result.steps_planned == math.ceil(3.0 / (59 / 3.6) / step_s)
-    messages, schemas, metadata = _read(out)
-    assert set(messages) == TOPICS
-    for topic, items in messages.items():
-        assert len(items) == result.steps_done, topic
-        times = [t for t, _ in items]
-        assert all(b > a for a, b in itertools.pairwise(times)), topic
-        validator = jsonschema.Draft202012Validator(schemas[topic])
-        for _, data in items[:: max(1, len(items) // 20)]:
-            validator.validate(json.loads(data))
-    assert {"scenario", "modal", "versions", "summary"} <= set(metadata)
-    summary = {k: json.loads(v) for k, v in metadata["summary"].items()}  # MCAP metadata: JSON text
+    times, fields, metadata = _read(out)
+    assert set(times) == TOPICS
+    step_ns = load_scenario("default").step_ns
+    for topic, logged in times.items():
+        if topic == "/scene":  # constant: once per flush (1 s), the first with the first step
+            assert logged[0] == 0 and len(logged) <= math.ceil(result.steps_done * step_s) + 1
+            continue
+        # every step's state at its start, and the state at the end time
+        assert logged == [n * step_ns for n in range(result.steps_done + 1)], topic
+    assert fields["/cosim/step"]["iterations"][-1] == 0  # the end state: no doStep
+    assert {"scenario", "modal", "versions", "summary", "indices"} <= set(metadata)
+    summary = metadata["summary"]
     assert 0.0 < summary["loop_s"] <= summary["wall_s"]
-    assert summary["recording_waits"] == 0  # 19 steps fit the recorder's ring many times over
+    assert 0.0 < summary["recording_s"] < summary["loop_s"]
     assert not out.with_suffix(".mcap.part").exists()
 
 
@@ -79,8 +76,8 @@ def test_a_monolithic_run_is_recorded_like_a_cosimulation_and_agrees_with_it(tmp
                                progress=False))
     assert mono.ok and cosim.ok, (mono.message, cosim.message)
     assert mono.steps_done == cosim.steps_done == mono.steps_planned
-    messages, _, _ = _read(tmp_path / "m.mcap")
-    assert set(messages) == TOPICS
+    times, _, _ = _read(tmp_path / "m.mcap")
+    assert set(times) == TOPICS
     errors = relative_errors(trace_from_recording(tmp_path / "c.mcap"),
                              trace_from_recording(tmp_path / "m.mcap"))
     assert 0.0 < max(errors.values()) < 1e-2  # the coupling error, as railcosim bench reports it
@@ -92,12 +89,11 @@ def test_no_irregularity_keeps_the_vehicle_in_equilibrium(tmp_path: Path) -> Non
     out = tmp_path / "flat.mcap"
     result = execute(RunOptions(str(scenario), out=out, transport="direct", progress=False))
     assert result.ok
-    messages, _, _ = _read(out)
+    _, fields, _ = _read(out)
     worst = 0.0
     for topic in (t for t in TOPICS if t.startswith("/vehicle/")):
-        for _, data in messages[topic]:
-            body = json.loads(data)
-            worst = max(worst, *(abs(v) for k, v in body.items() if k.endswith("_accel")))
+        worst = max(worst, *(float(np.abs(v).max()) for k, v in fields[topic].items()
+                             if k.endswith("_accel")))
     assert worst < 1e-6
 
 
@@ -158,9 +154,9 @@ def test_diverging_run_stops_with_a_valid_recording(tmp_path: Path) -> None:
     assert result.status == "diverged" and not result.ok
     assert 0 < result.steps_done < result.steps_planned
     assert "diverged" in result.message and "communication_step_s" in result.message
-    messages, _, metadata = _read(out)
-    assert len(messages["/cosim/step"]) == result.steps_done
-    assert json.loads(metadata["summary"]["status"]) == "diverged"
+    times, _, metadata = _read(out)
+    assert len(times["/cosim/step"]) == result.steps_done  # the step that diverged is not recorded
+    assert metadata["summary"]["status"] == "diverged"
 
 
 def _free_port() -> int:
@@ -204,8 +200,8 @@ def test_run_stops_when_the_track_service_stops_answering(tmp_path: Path) -> Non
     assert "stopped answering" in result.message
     assert result.steps_done == stop_after
     assert elapsed < 30
-    messages, _, _ = _read(out)
-    assert all(len(items) == stop_after for items in messages.values())
+    times, _, _ = _read(out)
+    assert all(len(logged) == stop_after for topic, logged in times.items() if topic != "/scene")
 
 
 @pytest.mark.integration
@@ -222,10 +218,10 @@ def test_ctrl_c_stops_the_run_and_keeps_the_recording(tmp_path: Path) -> None:
     stdout, stderr = proc.communicate(timeout=30)
     assert proc.returncode == 1, stderr
     assert "interrupted" in stdout
-    messages, _, metadata = _read(out)
-    steps = len(messages["/cosim/step"])
-    assert steps > 0 and all(len(items) == steps for items in messages.values())
-    assert json.loads(metadata["summary"]["status"]) == "interrupted"
+    times, _, metadata = _read(out)
+    steps = len(times["/cosim/step"])
+    assert steps > 0 and all(len(logged) == steps for topic, logged in times.items() if topic != "/scene")
+    assert metadata["summary"]["status"] == "interrupted"
 
 
 def test_a_vehicle_fmu_without_the_interface_is_refused_with_what_is_missing(tmp_path: Path) -> None:

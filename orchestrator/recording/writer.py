@@ -41,6 +41,9 @@ from vehicle_fmu.variables import N_DOF, N_OUTPUTS
 
 JSON_METADATA = ("scenario", "modal", "indices", "summary")
 SCENE_TOPIC = "/scene"
+# steps whose frames and indices are computed (numpy, per batch) and messages laid out at once:
+# ~9 µs a step at 32, ~6 at 64, but a batch is logged over the next one's steps, spread over the
+# exchanges' waits, and is the latency of the live view (docs/recording.md, "Measured")
 DEFAULT_BATCH_STEPS = 32
 # zstd level 1: measured against the SDK's default 3 (docs/recording.md, "Measured")
 COMPRESSION_LEVEL = 1
@@ -100,7 +103,9 @@ def contact_buffer(contact: ContactResult | ContactValues) -> np.ndarray:
 class RecordingStats:
     steps: int  # steps recorded
     messages: int  # messages handed to the writer
-    cpu_s: float  # this thread's CPU time in record_step, flush and close
+    # the time the calling thread spent in record_step, flush and close (perf_counter: a CPU-time
+    # clock is a system call on this VM, ~1 µs, twice a step)
+    busy_s: float
 
 
 def _start_live(port: int, host: str, context: foxglove.Context) -> Any:
@@ -137,7 +142,7 @@ class Recorder:
         DOFs in /tf for viewing only. `live_port`: also serve every message to Foxglove over its
         WebSocket protocol there (0: any free port; `live_port` then tells which); a port that
         cannot be served raises RecordingError before any file is made."""
-        cpu0 = time.thread_time()
+        t0 = time.perf_counter()
         self.path = Path(path)
         self.part_path = part_path(self.path)
         self.indices = index_calculator or _default_index_calculator(scenario)
@@ -150,8 +155,10 @@ class Recorder:
         self.live_port = None if self._server is None else self._server.port
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        # a chunk ends at each flush only, so a chunk holds whole steps: a killed run's file keeps
+        # every step it flushed, with all its topics (a size limit would cut a step in two)
         options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=COMPRESSION_LEVEL,
-                                   compression_threads=0, profile="")
+                                   compression_threads=0, chunk_size=None, profile="")
         self._writer = foxglove.open_mcap(self.part_path, allow_overwrite=True, context=self._context,
                                           writer_options=options)
         self._writer.write_metadata("scenario", json_metadata(scenario))
@@ -172,7 +179,7 @@ class Recorder:
         self._last_time_ns = -1
         self._next_flush_ns = 0
         self._closed = False
-        self._cpu_s = time.thread_time() - cpu0
+        self._busy_s = time.perf_counter() - t0
 
     # -- per step --------------------------------------------------------------------------
 
@@ -183,7 +190,7 @@ class Recorder:
 
         `track_position_m` is the car body centre's position along the track (x of the frames in
         /tf); None means speed × time. Every check happens here, before the step is kept."""
-        cpu0 = time.thread_time()
+        t0 = time.perf_counter()
         if self._closed:
             raise RuntimeError("record_step after close()")
         if time_ns <= self._last_time_ns:
@@ -193,7 +200,7 @@ class Recorder:
             raise ValueError(f"vehicle_outputs must have shape ({N_OUTPUTS},), got {outputs.shape}")
         if self._layout is None:
             self._start(_check_cosim(cosim))
-        elif cosim.keys() != set(self._cosim_keys):
+        elif cosim.keys() != self._cosim_keyset:
             raise ValueError(f"/cosim/step keys changed: expected {sorted(self._cosim_keys)}, "
                              f"got {sorted(cosim)}")
         cols = self._cols
@@ -216,10 +223,10 @@ class Recorder:
             self._next_flush_ns = time_ns + self._flush_every_ns
         elif self._pending:
             self._log_one()
-        self._cpu_s += time.thread_time() - cpu0
+        self._busy_s += time.perf_counter() - t0
 
     def _start(self, keys: tuple[str, ...]) -> None:
-        self._cosim_keys = keys
+        self._cosim_keys, self._cosim_keyset = keys, frozenset(keys)
         self._layout = layout = StepLayout(keys, self._wheelset_x_m, self._batch_steps)
         self._cols: Columns = layout.columns
         self._values = np.zeros((self._batch_steps, self._cols.width))
@@ -232,7 +239,13 @@ class Recorder:
                                      data=cdr.schema_text(topic.struct).encode())
             self._channels.append(foxglove.Channel(topic.topic, schema=schema, message_encoding="cdr",
                                                    context=self._context, metadata=topic.metadata))
-        self._spans = list(zip(self._channels, layout.starts, layout.sizes, strict=True))
+        # Channel.base.log: the channel's logging method itself. Channel.log in front of it reads
+        # the channel's encoding each call to see whether a dict needs JSON (a Python string made
+        # from Rust every time): a quarter of the logging's CPU in a run, for bytes it never changes
+        self._spans = [(channel.base.log, start, size)
+                       for channel, start, size in zip(self._channels, layout.starts, layout.sizes,
+                                                       strict=True)]
+        self._log_scene = self._scene.base.log
 
     def _encode(self) -> None:
         """The frames and indices of the batch's steps, then their messages, queued to be logged."""
@@ -259,10 +272,9 @@ class Recorder:
         data, times, k = self._pending[0]
         base = k * self._layout.frame_size  # type: ignore[union-attr]
         log_time = times[k]
-        for channel, start, size in self._spans:
-            channel.log(data[base + start:base + start + size], log_time=log_time)
-        self._scene.log(self._scene_bytes, log_time=log_time)
-        self._messages += len(self._spans) + 1
+        for log, start, size in self._spans:
+            log(data[base + start:base + start + size], log_time, None)
+        self._messages += len(self._spans)
         if k + 1 == len(times):
             self._pending.popleft()
         else:
@@ -272,6 +284,11 @@ class Recorder:
         self._encode()
         while self._pending:
             self._log_one()
+        # the scene is constant: once a flush interval (a third of the bytes when it went with
+        # every step), at the last step written, so every chunk holds one for a viewer that seeks
+        if self._last_time_ns >= 0:
+            self._log_scene(self._scene_bytes, self._last_time_ns, None)
+            self._messages += 1
         self._writer.flush()
 
     # -- end -------------------------------------------------------------------------------
@@ -287,7 +304,7 @@ class Recorder:
 
     @property
     def stats(self) -> RecordingStats:
-        return RecordingStats(self._steps, self._messages, self._cpu_s)
+        return RecordingStats(self._steps, self._messages, self._busy_s)
 
     def indices_summary(self) -> dict[str, Any]:
         """The index summary (maxima and verdicts) over every step recorded so far."""
@@ -298,16 +315,16 @@ class Recorder:
     def flush(self) -> None:
         """Write every step recorded so far and close the open chunk (no fsync)."""
         if not self._closed:
-            cpu0 = time.thread_time()
+            t0 = time.perf_counter()
             self._flush()
-            self._cpu_s += time.thread_time() - cpu0
+            self._busy_s += time.perf_counter() - t0
 
     def close(self, summary: Mapping[str, Any] | None = None) -> None:
         """Write every step, the index summary (and `summary` if given), finish the file and
         rename .part → path. Idempotent: later calls do nothing."""
         if self._closed:
             return
-        cpu0 = time.thread_time()
+        t0 = time.perf_counter()
         self._closed = True
         try:
             self._flush()
@@ -321,7 +338,7 @@ class Recorder:
             if self._server is not None:
                 self._server.stop()
         os.replace(self.part_path, self.path)
-        self._cpu_s += time.thread_time() - cpu0
+        self._busy_s += time.perf_counter() - t0
 
     def __enter__(self) -> Recorder:
         return self
