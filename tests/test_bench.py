@@ -32,8 +32,11 @@ def test_bench_json_has_every_row_and_the_rows_agree_with_the_reference() -> Non
     assert out["zenoh_rtt_us"] > 0 and out["fmu_step_us"] > 0
     assert len(out["recording_overhead_walls"]["with"]) == len(out["recording_overhead_walls"]["without"])
     assert {t["target"] for t in out["targets"]} >= {"zenoh-two-process real-time factor >= 10",
-                                                    "recording adds <= 25 %",
+                                                    "recording adds <= 10 % to the two-process wall time",
+                                                    "recording CPU <= 40 µs per step",
                                                     "orchestrator's FMU step <= 2 x the raw-call floor"}
+    cpu = out["recording_cpu_s"]  # the stepping thread's CPU, in-process runs with and without
+    assert len(cpu["with"]) == len(cpu["without"]) and min(cpu["with"] + cpu["without"]) > 0
     assert out["orchestrator_fmu_step_us"] > 0  # read back from the recording's /cosim/step
     assert rows["zenoh-two-process"]["runs"] == len(out["recording_overhead_walls"]["with"])
     steal = out["cpu_steal_fraction"]  # None only where the OS reports no steal time

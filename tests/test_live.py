@@ -87,13 +87,13 @@ def test_live_run_advertises_the_recorded_topics_and_streams_them(tmp_path: Path
     try:
         ws = _WebSocket(port, time.monotonic() + 30)
         topics: dict[str, int] = {}
-        while "/vehicle/carbody" not in topics:
+        wanted = {"/vehicle/carbody", "/contact/wheelset1", "/tf", "/scene"}
+        while not wanted <= set(topics):  # advertised as each channel is made
             opcode, payload = ws.frame()
             if opcode == 1:
                 message = json.loads(payload)
                 if message.get("op") == "advertise":
                     topics.update({c["topic"]: c["id"] for c in message["channels"]})
-        assert {"/vehicle/carbody", "/contact/wheelset1", "/tf", "/scene"} <= set(topics)
         ws.send_text(json.dumps({"op": "subscribe", "subscriptions": [
             {"id": 1, "channelId": topics["/vehicle/carbody"]}]}))
         while True:  # the first binary frame is a message of the subscribed channel
