@@ -414,3 +414,9 @@ def test_recover_after_kill_9_loses_at_most_the_last_flush_interval(tmp_path: Pa
     # flushed every 1 s of simulated time (1000 steps of 1 ms); the child may have gone on for
     # up to 100 steps after its last report
     assert _steps_in(out) >= recorded - 1000
+
+
+@pytest.mark.parametrize("where", ["/proc/x.mcap", "/sys/x.mcap", "/etc/hostname/x.mcap"])
+def test_a_place_the_recording_cannot_be_written_is_one_error_naming_it(where: str) -> None:
+    with pytest.raises(RecordingError, match=f"cannot write the recording {where}"):
+        Recorder(Path(where), scenario=SCENARIO, modal={}, versions={})

@@ -154,13 +154,19 @@ class Recorder:
         self._server = None if live_port is None else _start_live(live_port, live_host, self._context)
         self.live_port = None if self._server is None else self._server.port
 
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         # a chunk ends at each flush only, so a chunk holds whole steps: a killed run's file keeps
         # every step it flushed, with all its topics (a size limit would cut a step in two)
         options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=COMPRESSION_LEVEL,
                                    compression_threads=0, chunk_size=None, profile="")
-        self._writer = foxglove.open_mcap(self.part_path, allow_overwrite=True, context=self._context,
-                                          writer_options=options)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = foxglove.open_mcap(self.part_path, allow_overwrite=True,
+                                              context=self._context, writer_options=options)
+        except OSError as exc:
+            if self._server is not None:
+                self._server.stop()
+            raise RecordingError(f"cannot write the recording {self.path}: "
+                                 f"{exc.strerror or exc}") from None
         self._writer.write_metadata("scenario", json_metadata(scenario))
         self._writer.write_metadata("modal", json_metadata(modal))
         self._writer.write_metadata("versions", {str(k): str(v) for k, v in versions.items()})
