@@ -164,6 +164,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rows", help="comma-separated subset of rows (default: all)")
     p.set_defaults(func=_cmd_bench)
 
+    p = sub.add_parser("recover", help="make a killed run's .part file a complete recording",
+                       description="Salvage a recording whose run was killed (the FILE.mcap.part it "
+                                   "left): every step up to its last flush (every 1 s of simulated "
+                                   "time) is kept, with all its topics and the metadata, in a new "
+                                   "indexed MCAP file.")
+    p.add_argument("part", type=Path, metavar="FILE.mcap.part", help="the file the run left")
+    p.add_argument("--out", type=Path, help="the recording to write (default: FILE.mcap)")
+    p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    p.set_defaults(func=_cmd_recover)
+
     p = sub.add_parser("router", help="a Zenoh router for multi-host runs (no zenohd needed)",
                        description="Host a Zenoh router in this process: track services and runs "
                                    "on other hosts connect to it (--connect tcp/HOST:7447) and it "
@@ -257,6 +267,29 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                   "skipping the libcosim row", file=sys.stderr)
     result = run_bench(args.scenario, args.overrides, rows, progress=not args.json)
     print(json.dumps(result, indent=2) if args.json else format_table(result))
+    return 0
+
+
+def _cmd_recover(args: argparse.Namespace) -> int:
+    from orchestrator.recording import recover
+
+    part: Path = args.part
+    if not part.is_file():
+        raise CommandError(f"{part}: no such file")
+    name = part.name.removesuffix(".part")
+    out: Path = args.out or part.with_name(name if name.endswith(".mcap") else name + ".mcap")
+    if out.suffix != ".mcap":
+        raise CommandError(f"the recording must be a .mcap file, got {out}")
+    if out.exists() and not args.force:
+        raise CommandError(f"{out} exists; pass --force to overwrite it or --out to choose another file")
+    try:
+        messages = recover(part, out)
+    except OSError as exc:
+        raise CommandError(f"cannot write {out}: {exc.strerror or exc}") from None
+    if messages == 0:
+        out.unlink(missing_ok=True)
+        raise CommandError(f"{part}: no complete chunk of an MCAP recording in it, nothing to recover")
+    print(f"{out}: {messages} messages recovered from {part}")
     return 0
 
 

@@ -420,3 +420,24 @@ def test_recover_after_kill_9_loses_at_most_the_last_flush_interval(tmp_path: Pa
 def test_a_place_the_recording_cannot_be_written_is_one_error_naming_it(where: str) -> None:
     with pytest.raises(RecordingError, match=f"cannot write the recording {where}"):
         Recorder(Path(where), scenario=SCENARIO, modal={}, versions={})
+
+
+def test_railcosim_recover_makes_a_part_file_a_recording(tmp_path: Path) -> None:
+    rec = write_run(tmp_path / "run.mcap", 150)
+    rec.flush()
+    part = tmp_path / "killed.mcap.part"
+    part.write_bytes(rec.part_path.read_bytes())
+    rec.close()
+    done = subprocess.run([sys.executable, "-m", "orchestrator", "recover", str(part)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert _steps_in(tmp_path / "killed.mcap") == 150
+    again = subprocess.run([sys.executable, "-m", "orchestrator", "recover", str(part)],
+                           capture_output=True, text=True, timeout=120)
+    assert again.returncode == 2 and "exists; pass --force" in again.stderr
+    junk = tmp_path / "junk.part"
+    junk.write_bytes(b"not an mcap file")
+    bad = subprocess.run([sys.executable, "-m", "orchestrator", "recover", str(junk)],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "nothing to recover" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "junk.mcap").exists()

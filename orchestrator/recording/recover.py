@@ -25,7 +25,7 @@ def recover(path_part: Path, out: Path) -> int:
     context = foxglove.Context()
     options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=COMPRESSION_LEVEL,
                                compression_threads=0, profile="")
-    with open(path_part, "rb") as src, foxglove.open_mcap(out, context=context,
+    with open(path_part, "rb") as src, foxglove.open_mcap(out, allow_overwrite=True, context=context,
                                                           writer_options=options) as writer:
 
         def take(record: Any) -> None:

@@ -156,7 +156,7 @@ class Recorder:
 
         # a chunk ends at each flush only, so a chunk holds whole steps: a killed run's file keeps
         # every step it flushed, with all its topics (a size limit would cut a step in two)
-        options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=COMPRESSION_LEVEL,
+        options = MCAPWriteOptions(compression={"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}[os.environ.get("RC_COMP", "zstd")], compression_level=int(os.environ.get("RC_LEVEL", COMPRESSION_LEVEL)),
                                    compression_threads=0, chunk_size=None, profile="")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
