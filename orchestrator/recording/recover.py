@@ -6,11 +6,11 @@ from pathlib import Path
 from typing import Any
 
 import foxglove
-from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from foxglove.mcap import MCAPWriteOptions
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from orchestrator.recording.writer import COMPRESSION_LEVEL
+from orchestrator.recording.writer import COMPRESSION
 
 
 def recover(path_part: Path, out: Path) -> int:
@@ -23,8 +23,7 @@ def recover(path_part: Path, out: Path) -> int:
     copies: dict[int, foxglove.Channel] = {}
     recovered = 0
     context = foxglove.Context()
-    options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=COMPRESSION_LEVEL,
-                               compression_threads=0, profile="")
+    options = MCAPWriteOptions(compression=COMPRESSION, compression_threads=0, profile="")
     with open(path_part, "rb") as src, foxglove.open_mcap(out, allow_overwrite=True, context=context,
                                                           writer_options=options) as writer:
 

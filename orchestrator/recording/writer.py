@@ -45,8 +45,9 @@ SCENE_TOPIC = "/scene"
 # ~9 µs a step at 32, ~6 at 64, but a batch is logged over the next one's steps, spread over the
 # exchanges' waits, and is the latency of the live view (docs/recording.md, "Measured")
 DEFAULT_BATCH_STEPS = 32
-# zstd level 1: measured against the SDK's default 3 (docs/recording.md, "Measured")
-COMPRESSION_LEVEL = 1
+# lz4: a fifth of the recording's instructions less than zstd level 1 (the fastest level the SDK
+# takes), for files a quarter larger (2.8 against 2.2 MB for the default run; docs/recording.md)
+COMPRESSION = MCAPCompression.Lz4
 
 
 class RecordingError(Exception):
@@ -156,8 +157,8 @@ class Recorder:
 
         # a chunk ends at each flush only, so a chunk holds whole steps: a killed run's file keeps
         # every step it flushed, with all its topics (a size limit would cut a step in two)
-        options = MCAPWriteOptions(compression={"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}[os.environ.get("RC_COMP", "zstd")], compression_level=int(os.environ.get("RC_LEVEL", COMPRESSION_LEVEL)),
-                                   compression_threads=0, chunk_size=None, profile="")
+        options = MCAPWriteOptions(compression=COMPRESSION, compression_threads=0, chunk_size=None,
+                                   profile="")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._writer = foxglove.open_mcap(self.part_path, allow_overwrite=True,
