@@ -42,6 +42,12 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _version() -> str:
+    from orchestrator.version import package_version
+
+    return package_version()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="railcosim",
@@ -49,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "track/contact service and a Newmark-coupled orchestrator.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    parser.add_argument("--version", action="version", version=f"railcosim {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     p = sub.add_parser("build-fmu", help="build the vehicle FMU from its C sources",
@@ -202,9 +209,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_build_fmu(args: argparse.Namespace) -> int:
-    from vehicle_fmu.build import build_fmu
+    from vehicle_fmu.build import FMUBuildError, build_fmu
 
-    path = build_fmu(args.fmi, out=args.out, force=args.force)
+    try:
+        path = build_fmu(args.fmi, out=args.out, force=args.force)
+    except FMUBuildError as exc:
+        raise CommandError(str(exc)) from None
+    except OSError as exc:  # --out cannot be written
+        where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(args.out) else ""
+        raise CommandError(f"cannot write {args.out}: {exc.strerror or exc}{where}") from None
     print(path)
     return 0
 

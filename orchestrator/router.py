@@ -17,7 +17,13 @@ from typing import Any
 
 import zenoh
 
-from track_service.zenoh_config import DEFAULT_PORT, ZenohConfigError, build_config, open_session
+from track_service.zenoh_config import (
+    DEFAULT_PORT,
+    ZenohConfigError,
+    build_config,
+    error_text,
+    open_session,
+)
 
 DEFAULT_ROUTER_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 
@@ -72,7 +78,7 @@ def main(args: argparse.Namespace) -> int:
             f"railcosim router: routing on {', '.join(where) or 'no endpoint'}; Ctrl-C to stop",
             flush=True))
     except zenoh.ZError as exc:
-        print(f"railcosim router: cannot start: {exc}", file=sys.stderr)
+        print(f"railcosim router: cannot start: {error_text(exc)}", file=sys.stderr)
         return 1
     finally:
         for sig, old in previous.items():

@@ -142,17 +142,21 @@ def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[
     import zenoh
 
     from track_service.client import TrackClient, TrackServiceError
-    from track_service.zenoh_config import build_config, open_session
+    from track_service.zenoh_config import ZenohConfigError, build_config, error_text, open_session
 
     timeout_s = scenario.run["service_timeout_s"]
     if options.connect or options.zenoh_config:
-        config = build_config(listen=None, connect=list(options.connect) or None,
-                              config_file=options.zenoh_config)
+        try:
+            config = build_config(listen=None, connect=list(options.connect) or None,
+                                  config_file=options.zenoh_config, config_option="--zenoh-config")
+        except ZenohConfigError as exc:
+            raise CommandError(str(exc)) from None
         where = ", ".join(options.connect) or str(options.zenoh_config)
         try:
             opened = open_session(config)
         except zenoh.ZError as exc:  # e.g. nothing listens at a --connect endpoint
-            raise CommandError(f"track service at {where}: cannot open a Zenoh session: {exc}") from None
+            raise CommandError(f"track service at {where}: cannot open a Zenoh session: "
+                               f"{error_text(exc)}") from None
         with (opened as session,
               TrackClient(session, run_id, timeout_s,
                           busy_wait=scenario.run["busy_wait"]) as client):

@@ -22,6 +22,7 @@ from track_service.zenoh_config import (
     ZenohConfigError,
     add_zenoh_arguments,
     config_from_args,
+    error_text,
     open_session,
 )
 
@@ -100,7 +101,8 @@ def main(args: argparse.Namespace) -> int:
         try:
             session = open_session(config)
         except zenoh.ZError as exc:
-            print(f"railcosim track-service: cannot open a Zenoh session: {exc}", file=sys.stderr)
+            print(f"railcosim track-service: cannot open a Zenoh session: {error_text(exc)}",
+                  file=sys.stderr)
             return 1
         try:
             with TrackService(session, run_ids, busy_wait_s=args.busy_wait) as service:

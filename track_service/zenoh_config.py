@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import threading
 from collections.abc import Sequence
 from pathlib import Path
@@ -26,6 +27,27 @@ class ZenohConfigError(ValueError):
     """A --listen/--connect/--config value Zenoh does not accept."""
 
 
+_RUST_SOURCE = re.compile(r"\s+at /\S+\.rs:\d+\.?\s*$")
+_JSON5_ERR = re.compile(r'Json5Err\(Message \{ msg: "(?P<msg>.*)", location: '
+                        r"(?:Some\(Location \{ line: (?P<line>\d+), column: (?P<col>\d+) \}\)|None) \}\)")
+_PEST_POSITION = re.compile(r"^\s*-->\s*(?P<line>\d+):(?P<col>\d+)", re.MULTILINE)
+_PEST_REASON = re.compile(r"^\s*=\s*(?P<reason>.+)$", re.MULTILINE)
+
+
+def error_text(exc: BaseException) -> str:
+    """A Zenoh error as one line for a user: without the Rust source location Zenoh appends and
+    without its debug dumps (a JSON5 error's message and position, a parse error's reason)."""
+    text = _RUST_SOURCE.sub("", str(exc)).strip()
+    json5 = _JSON5_ERR.search(text)
+    if json5:
+        where = f" (line {json5['line']}, column {json5['col']})" if json5["line"] else ""
+        return json5["msg"].replace("`", "'") + where
+    position, reason = _PEST_POSITION.search(text), _PEST_REASON.search(text)
+    if position and reason:
+        return f"line {position['line']}, column {position['col']}: {reason['reason'].strip()}"
+    return " ".join(text.split())
+
+
 def _unset(config: zenoh.Config, key: str) -> bool:
     return json.loads(config.get_json(key)) == json.loads(_BUILTIN.get_json(key))
 
@@ -34,7 +56,7 @@ def _insert(config: zenoh.Config, key: str, value: object, option: str) -> None:
     try:
         config.insert_json5(key, json.dumps(value))
     except zenoh.ZError as exc:
-        raise ZenohConfigError(f"{option} {value!r}: {exc}") from None
+        raise ZenohConfigError(f"{option} {value!r}: {error_text(exc)}") from None
 
 
 def build_config(
@@ -43,6 +65,7 @@ def build_config(
     config_file: str | Path | None = None,
     *,
     default_listen: Sequence[str] = (),
+    config_option: str = "--config",
 ) -> zenoh.Config:
     """Build a `zenoh.Config`.
 
@@ -51,13 +74,14 @@ def build_config(
     nowhere), multicast scouting off, listen on
     `default_listen` (nothing by default: a session in the orchestrator's process needs no
     listener). Without a file, the transport is Zenoh's low-latency one (QoS off).
-    `listen`/`connect`, when given, replace the endpoint lists of the file.
+    `listen`/`connect`, when given, replace the endpoint lists of the file. `config_option` is
+    how the command that takes `config_file` names it in an error.
     """
     if config_file is not None:
         try:
             config = zenoh.Config.from_file(str(config_file))
         except zenoh.ZError as exc:
-            raise ZenohConfigError(f"--config {config_file}: {exc}") from None
+            raise ZenohConfigError(f"{config_option} {config_file}: {error_text(exc)}") from None
     else:
         config = zenoh.Config()
     if _unset(config, "mode"):
