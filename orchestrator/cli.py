@@ -108,7 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Zenoh JSON5 configuration file for the orchestrator's session")
     p.add_argument("--run-id", help="Zenoh run id (default: scenario name plus a random suffix)")
     p.add_argument("--no-record", action="store_true", help="run without writing a recording")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress on stderr (a bar on a terminal, else a line every 5 s)")
     p.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="PORT",
                    help="also serve the run to Foxglove while it records (WebSocket, "
                         "ws://127.0.0.1:PORT, default port 8765; Open connection → Foxglove "
@@ -239,7 +240,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     options = RunOptions(scenario=args.scenario, overrides=args.overrides, out=args.out,
                          force=args.force, connect=args.connect, zenoh_config=args.zenoh_config,
-                         run_id=args.run_id, progress=False if args.quiet else None,
+                         run_id=args.run_id, progress=not args.quiet,
                          record=False if args.no_record else None, live_port=args.live)
     result = execute(options)
     print(format_summary(result))

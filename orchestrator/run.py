@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from orchestrator import native
 from orchestrator.coupling import CoSimulation, DivergenceError, InProcessContact
 from orchestrator.equilibrium import EquilibriumError, static_equilibrium
 from orchestrator.errors import CommandError
@@ -35,7 +36,7 @@ class RunOptions:
     zenoh_config: Path | None = None
     run_id: str | None = None
     transport: str = "zenoh"  # "zenoh": over Zenoh (in-process service unless connect); "direct"
-    progress: bool | None = None  # None: when stderr is a terminal
+    progress: bool = True  # on stderr: a bar on a terminal, else a line every few seconds
     record: bool | None = None  # None: as the scenario says
     live_port: int | None = None  # serve the run to Foxglove's WebSocket protocol while recording
 
@@ -104,29 +105,43 @@ def resolve_output(scenario: Scenario, options: RunOptions) -> Path:
 
 
 class _Progress:
-    """A one-line progress bar on stderr, redrawn at most 5 times a second."""
+    """Progress on stderr: on a terminal a bar redrawn at most 5 times a second; otherwise (a log
+    file, a pipe) one line every `LINE_EVERY_S`, so a long redirected run shows it is alive."""
 
-    def __init__(self, total_steps: int, step_s: float, enabled: bool) -> None:
-        self.total, self.step_s, self.enabled = total_steps, step_s, enabled
+    LINE_EVERY_S = 5.0
+
+    def __init__(self, total_steps: int, step_s: float, enabled: bool, terminal: bool) -> None:
+        self.total, self.step_s, self.enabled, self.terminal = total_steps, step_s, enabled, terminal
         self.t0 = self.last = time.perf_counter()
+        self.finished = False
 
     def update(self, done: int) -> None:
-        now = time.perf_counter()
-        if not self.enabled or (now - self.last < 0.2 and done < self.total):
+        if not self.enabled or self.finished:
             return
-        self.last = now
+        now = time.perf_counter()
+        if now - self.last < (0.2 if self.terminal else self.LINE_EVERY_S) and done < self.total:
+            return
+        self.last, self.finished = now, done >= self.total
         frac = done / self.total
         sim_s = done * self.step_s
         rtf = sim_s / max(now - self.t0, 1e-9)
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r[{bar:<30}] {100 * frac:5.1f}%  {sim_s:7.2f} of "
-                         f"{self.total * self.step_s:.2f} s simulated  {rtf:6.1f}x real time")
-        if done >= self.total:
-            sys.stderr.write("\n")
+        if self.terminal:
+            sys.stderr.write(f"\r[{'#' * int(30 * frac):<30}] {100 * frac:5.1f}%  {sim_s:7.2f} of "
+                             f"{self.total * self.step_s:.2f} s simulated  {rtf:6.1f}x real time"
+                             + ("\n" if self.finished else ""))
+        else:
+            sys.stderr.write(f"railcosim run: {100 * frac:.1f} % ({sim_s:.2f} of "
+                             f"{self.total * self.step_s:.2f} s simulated, {rtf:.1f}x real time)\n")
         sys.stderr.flush()
 
-    def close(self) -> None:
+    def note(self, text: str) -> None:
+        """A line of its own (what the run is doing before its first step)."""
         if self.enabled:
+            sys.stderr.write(f"railcosim run: {text}\n")
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled and self.terminal and not self.finished:
             sys.stderr.write("\n")
 
 
@@ -264,8 +279,10 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
     from orchestrator.interface_check import InterfaceError, require_vehicle_interface
     from orchestrator.recording import Recorder, RecordingError
     from track_service.client import TrackServiceError, TrackServiceTimeout
-    from vehicle_fmu.build import build_fmu
+    from vehicle_fmu.build import build_fmu, cache_dir, default_fmu_path
     from vehicle_fmu.modal import modal_analysis
+
+    progress = _Progress(scenario.n_steps, scenario.step_ns * 1e-9, options.progress, sys.stderr.isatty())
 
     if scenario.vehicle_fmu:
         try:
@@ -274,13 +291,13 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
             raise CommandError(str(exc)) from None
         fmu_path = Path(scenario.vehicle_fmu)
     else:
+        if not default_fmu_path(3).exists():
+            progress.note(f"building the vehicle FMU from its C sources (once; cached in {cache_dir()}) …")
         fmu_path = build_fmu(3)
     params = scenario.vehicle_parameters
     run_id = options.run_id or f"{scenario.name}-{uuid.uuid4().hex[:8]}"
     step_ns, n_steps = scenario.step_ns, scenario.n_steps
     track_config = scenario.track_config(wheelset_positions_m(params))
-    progress = _Progress(n_steps, step_ns * 1e-9,
-                         sys.stderr.isatty() if options.progress is None else options.progress)
     started = time.perf_counter()
 
     with VehicleFMU(fmu_path, instance_name=run_id) as fmu:
@@ -292,6 +309,8 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
             raise CommandError(f"vehicle FMU: {exc}") from None
         modal = modal_analysis(M, C, K).to_json()
         with _contact_source(scenario, options, track_config, run_id) as (source, session):
+            if scenario.coupling != "monolithic" and not native.library_path().exists():
+                progress.note("compiling the orchestrator's master kernel (once) …")
             sim, u0 = make_simulator(scenario, fmu, source, M, C, K, gravity)
             live = _StatePublisher(session, run_id) if session is not None else None
             try:
@@ -323,6 +342,7 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
                 result.status, result.message = "diverged", f"vehicle FMU: {exc}"
             finally:
                 book.settle()  # a step finished before the run stopped is booked too
+                progress.close()
                 if hasattr(sim, "close"):
                     sim.close()
                 if live is not None:
