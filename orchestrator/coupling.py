@@ -49,7 +49,7 @@ class DivergenceError(RuntimeError):
     """The coupled state left the model's range (non-finite or beyond DIVERGENCE_LIMIT)."""
 
 
-def check_state(outputs: np.ndarray, step: int, time_ns: int) -> None:
+def check_state(outputs: np.ndarray, step: int, time_ns: int, scheme: str) -> None:
     # the common case in three operations: a NaN displacement fails the comparison
     if np.abs(outputs[: v.N_DOF]).max() <= DIVERGENCE_LIMIT and np.isfinite(outputs).all():
         return
@@ -57,8 +57,8 @@ def check_state(outputs: np.ndarray, step: int, time_ns: int) -> None:
     worst = int(np.argmax(np.where(np.isfinite(displacement), np.abs(displacement), np.inf)))
     raise DivergenceError(
         f"the coupled state diverged at step {step} (t = {time_ns * 1e-9:.6f} s): "
-        f"{v.DOF_NAMES[worst]} = {displacement[worst]:.3g}; shorten run.communication_step_s or "
-        "use the newmark coupling")
+        f"{v.DOF_NAMES[worst]} = {displacement[worst]:.3g}; shorten run.communication_step_s"
+        + ("" if scheme == "newmark" else " or use the newmark coupling (run.coupling)"))
 
 
 class ContactSource(Protocol):
@@ -237,10 +237,10 @@ class CoSimulation:
             try:
                 self.source.send(n, t_ns, end_ns, *wheelset_kinematics(start))
             except Exception:  # a state the request refuses (non-finite): say that it diverged
-                check_state(start, n, t_ns)
+                check_state(start, n, t_ns, self.scheme)
                 raise
         # checked while the contact is computed: a diverged state raises before it is used
-        check_state(start, n, t_ns)
+        check_state(start, n, t_ns, self.scheme)
         self._settle_prediction()
         if meanwhile is not None:
             meanwhile()
@@ -314,7 +314,7 @@ class CoSimulation:
         doStep: a run records it, so its recording reaches the end time."""
         t_ns = n * self.step_ns
         start = self._end if self._end is not None else self.fmu.outputs().copy()
-        check_state(start, n, t_ns)
+        check_state(start, n, t_ns, self.scheme)
         self._settle_prediction()
         if meanwhile is not None:
             meanwhile()

@@ -338,7 +338,8 @@ class IndexCalculator:
         n_yq = _YQ.stop - _YQ.start
         max_yq = self._max[:n_yq].reshape(N_WHEELSETS, 2)
         max_dq = self._max[n_yq:n_yq + (_DQ.stop - _DQ.start)].reshape(N_WHEELSETS, 2)
-        max_sy = np.maximum(self._max[_SY.start - _YQ.start:], -self._min_sy)
+        # + 0.0: a zero minimum negated is -0.0, which would be recorded as such
+        max_sy = np.maximum(self._max[_SY.start - _YQ.start:], -self._min_sy) + 0.0
         yq_max = float(max_yq.max()) if evaluated else math.nan
         dq_max = float(max_dq.max()) if evaluated else math.nan
         sy_ratio = max_sy / self.prudhomme_limit_N if evaluated else np.full(4, np.nan)

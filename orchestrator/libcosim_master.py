@@ -75,7 +75,7 @@ def run_libcosim(scenario_name: str, overrides: Sequence[str], out: Path) -> dic
                   wheelset_x_m=wheelset_positions_m(params)) as recorder:
         for n in range(scenario.n_steps):
             t_ns = n * scenario.step_ns
-            check_state(outputs, n, t_ns)
+            check_state(outputs, n, t_ns, "newmark")
             disp, vel = wheelset_kinematics(outputs)
             contact = source.contact(n, t_ns, t_ns + scenario.step_ns, disp, vel)
             recorder.record_step(n, t_ns, outputs, contact, {})

@@ -272,12 +272,34 @@ def execute(options: RunOptions) -> RunResult:
     if options.live_port is not None and not record:
         raise CommandError("--live serves what is recorded: it cannot be combined with --no-record")
     out = resolve_output(scenario, options) if record else None
+    if out is not None:
+        _check_size(scenario, out)
     return _run_scenario(scenario, options, out)
+
+
+def _check_size(scenario: Scenario, out: Path) -> None:
+    """Refuse a recording larger than output.max_size_mb, or than the disk has room for."""
+    import shutil
+
+    from orchestrator.recording.writer import expected_size_bytes
+
+    size_mb = expected_size_bytes(scenario.n_steps + 1) / 1e6
+    limit_mb = scenario.data["output"]["max_size_mb"]
+    if size_mb > limit_mb:
+        raise CommandError(f"the recording would take ~{size_mb:,.0f} MB ({scenario.n_steps:,} steps), "
+                           f"more than output.max_size_mb = {limit_mb:g}; shorten run.track_length_m "
+                           "or raise the limit (--set output.max_size_mb=...)")
+    where = next((d for d in (out.parent, *out.parent.parents) if d.exists()), Path("."))
+    free_mb = shutil.disk_usage(where).free / 1e6
+    if size_mb > free_mb:
+        raise CommandError(f"the recording would take ~{size_mb:,.0f} MB, and {where} has "
+                           f"{free_mb:,.0f} MB free")
 
 
 def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> RunResult:
     from orchestrator.interface_check import InterfaceError, require_vehicle_interface
     from orchestrator.recording import Recorder, RecordingError
+    from orchestrator.recording.writer import expected_size_bytes
     from track_service.client import TrackServiceError, TrackServiceTimeout
     from vehicle_fmu.build import build_fmu, cache_dir, default_fmu_path
     from vehicle_fmu.modal import modal_analysis
@@ -313,6 +335,8 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
                 progress.note("compiling the orchestrator's master kernel (once) …")
             sim, u0 = make_simulator(scenario, fmu, source, M, C, K, gravity)
             live = _StatePublisher(session, run_id) if session is not None else None
+            if out is not None:
+                progress.note(f"recording to {out} (~{expected_size_bytes(n_steps + 1) / 1e6:.1f} MB)")
             try:
                 recorder = Recorder(out, scenario=scenario.data, modal=modal,
                                     versions=versions(fmu_path),
@@ -401,10 +425,12 @@ def _format_indices(ix: dict[str, Any]) -> list[str]:
         return []
     lines = ["ride comfort and running safety:"]
     sp = ix["sperling"]
-    channels = ", ".join(f"{c} {_number(sp[c]['max'])}" for c in ("vertical", "vertical_bogie1",
-                                                                  "vertical_bogie2", "lateral"))
-    lines.append(f"  Sperling W_z max ({sp['window_s']:g} s windows): {channels} "
-                 f"(limit {sp['limit']:g}: {_verdict(sp['passed'])})")
+    names = ("vertical", "vertical_bogie1", "vertical_bogie2", "lateral")
+    channels = ", ".join(f"{c} {_number(sp[c]['max'])}" for c in names)
+    over = [c for c in names if sp[c]["max"] is not None and sp[c]["max"] > sp["limit"]]
+    verdict = f"{_verdict(False)}: {', '.join(over)}" if over else _verdict(sp["passed"])
+    lines.append(f"  Sperling W_z max ({sp['window_s']:g} s windows; limit {sp['limit']:g}): "
+                 f"{channels} — {verdict}")
     na = ix["nadal"]
     lines.append(f"  Nadal Y/Q max {_number(na['max'])} against {na['limit']:.3f} "
                  f"({na['flange_angle_deg']:g}°, μ {na['friction']:g}): {_verdict(na['passed'])}")

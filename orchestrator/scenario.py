@@ -46,6 +46,9 @@ _RUN_KEYS: dict[str, tuple[type, Any, Any, str]] = {
 _OUTPUT_KEYS: dict[str, tuple[type, Any, Any, str]] = {
     "path": (str, "", lambda x: True, ""),
     "record": (bool, True, lambda x: True, ""),
+    # a run whose recording would be larger is refused before it starts (a typo in the track
+    # length should not fill a disk); raise it for long runs
+    "max_size_mb": (float, 2000.0, lambda x: x > 0, "be positive"),
 }
 _TOP_KEYS = {"name", "description", "run", "track", "contact", "vehicle", "output"}
 
@@ -116,7 +119,7 @@ def _read_source(name_or_path: str) -> tuple[dict[str, Any], str]:
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
         if not path.is_file():
-            raise ScenarioError(f"scenario file not found: {path}")
+            raise ScenarioError(f"file not found: {path}")
         text, source = path.read_text(), str(path)
         default_name = path.stem
     else:

@@ -50,6 +50,16 @@ DEFAULT_BATCH_STEPS = 32
 COMPRESSION = MCAPCompression.Lz4
 
 
+# bytes a recorded step takes in the file, all topics, lz4 (the default run: 2.76 MB for 1,832
+# records; 1 ms runs compress alike): what a run's size is estimated from before it starts
+BYTES_PER_STEP = 1_510
+
+
+def expected_size_bytes(records: int) -> int:
+    """About how large a recording of `records` steps will be."""
+    return records * BYTES_PER_STEP
+
+
 class RecordingError(Exception):
     """The recording cannot be made as asked (a live port that cannot be served, say)."""
 
