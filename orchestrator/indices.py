@@ -42,6 +42,7 @@ import numpy as np
 
 from orchestrator.sperling import SpectralWz
 from track_service.result import ContactResult
+from vehicle_fmu.variables import OUTPUT_NAMES
 
 SIDES = ("left", "right")
 N_WHEELSETS = 4
@@ -67,9 +68,9 @@ N_VALUES = len(VALUE_PATHS)
 # the fixed limits every /indices message carries (IndexCalculator.limits)
 LIMIT_NAMES = ("sperling", "y_over_q", "delta_q_over_q")
 
-# car body output indices in OUTPUT_NAMES (25 displacements, 25 rates, 25 accelerations)
-_Z_ACCEL, _ROLL_ACCEL, _PITCH_ACCEL = 50, 51, 52
-_ROLL = 1
+# the car body outputs the indices read
+_Z_ACCEL, _ROLL_ACCEL, _PITCH_ACCEL, _ROLL = (OUTPUT_NAMES.index(f"carbody.{name}") for name in
+                                              ("z_accel", "roll_accel", "pitch_accel", "roll"))
 
 
 def nadal_limit(flange_angle_deg: float = 70.0, friction: float = 0.36) -> float:
