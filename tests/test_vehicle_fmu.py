@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import math
+import zipfile
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 import pytest
+from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 
+from vehicle_fmu import build
 from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import VehicleFMU, VehicleFMUError
 
@@ -43,6 +47,43 @@ def _run(fmu: VehicleFMU, first: int, n: int, h: float = 1e-3) -> np.ndarray:
 def test_fmu_passes_fmpy_validation(fmi: int, fmu3_path: Path, fmu2_path: Path) -> None:
     path = fmu3_path if fmi == 3 else fmu2_path
     assert validate_fmu(str(path)) == []
+    read_model_description(str(path), validate=True)  # raises on a problem
+    result = simulate_fmu(str(path), stop_time=2e-3, step_size=1e-3, output=["carbody.z_accel"])
+    np.testing.assert_allclose(result["carbody.z_accel"], -9.81, rtol=1e-12)  # free fall
+
+
+def _model_description(path: Path) -> ElementTree.Element:
+    with zipfile.ZipFile(path) as zf:
+        return ElementTree.fromstring(zf.read("modelDescription.xml"))
+
+
+@pytest.mark.parametrize("fmi", [3, 2])
+def test_outputs_declare_no_direct_feedthrough(fmi: int, fmu3_path: Path, fmu2_path: Path) -> None:
+    structure = _model_description(fmu3_path if fmi == 3 else fmu2_path).find("ModelStructure")
+    outputs = structure.findall("Output") if fmi == 3 else structure.findall("Outputs/Unknown")
+    assert len(outputs) == v.N_OUTPUTS
+    assert all(o.get("dependencies") == "" for o in outputs)
+
+
+@pytest.mark.parametrize("fmi", [3, 2])
+def test_every_unit_is_defined_with_its_base_unit(fmi: int, fmu3_path: Path, fmu2_path: Path) -> None:
+    md = _model_description(fmu3_path if fmi == 3 else fmu2_path)
+    units = {u.get("name"): u.find("BaseUnit") for u in md.iter("Unit")}
+    used = {e.get("unit") for e in md.iter() if e.get("unit")}
+    assert used <= units.keys()
+    assert all(base is not None for base in units.values())
+    assert not any("(" in name for name in units)
+    exponents = {name: {k: int(x) for k, x in base.attrib.items()} for name, base in units.items()}
+    assert exponents["N/m"] == {"kg": 1, "s": -2}
+    assert exponents["N.m.s/rad"] == {"kg": 1, "m": 2, "s": -1, "rad": -1}
+    assert exponents["rad/s2"] == {"s": -2, "rad": 1}
+
+
+def test_fmi2_declares_its_own_memory_management(fmu2_path: Path) -> None:
+    cosim = _model_description(fmu2_path).find("CoSimulation")
+    assert cosim.get("canNotUseMemoryManagementFunctions") == "true"
+    # the reason: the C code allocates itself
+    assert "calloc(" in (build.C_DIR / "fmi2Functions.c").read_text()
 
 
 def test_fmu_is_a_source_fmu_fmpy_can_rebuild(fmu3_path: Path, tmp_path: Path) -> None:

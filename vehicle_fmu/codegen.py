@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import re
 import uuid
+from collections import Counter
 
 from vehicle_fmu import variables as v
 
@@ -107,10 +109,36 @@ def _units() -> list[str]:
     return sorted(units)
 
 
+# The unit symbols the variables are written in, as exponents of FMI's base units (N = kg.m/s2).
+# Every unit is coherent SI, so no factor or offset is needed.
+_SYMBOLS: dict[str, dict[str, int]] = {
+    "kg": {"kg": 1}, "m": {"m": 1}, "s": {"s": 1}, "rad": {"rad": 1},
+    "N": {"kg": 1, "m": 1, "s": -2},
+}
+BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")  # FMI's <BaseUnit> attributes, in order
+
+
+def base_unit(unit: str) -> dict[str, int]:
+    """Base-unit exponents of a unit written 'a.b2/c.d' (one '/'): 'N.s/m' -> {kg: 1, s: -1}.
+    An unknown symbol is a KeyError, so a new unit cannot reach a model description undefined."""
+    numerator, _, denominator = unit.partition("/")
+    exponents: Counter[str] = Counter()
+    for sign, part in ((1, numerator), (-1, denominator)):
+        for factor in filter(None, part.split(".")):
+            match = re.fullmatch(r"([A-Za-z]+)(\d*)", factor)
+            if match is None:
+                raise ValueError(f"unit {unit!r}: cannot read {factor!r}")
+            for base, e in _SYMBOLS[match[1]].items():
+                exponents[base] += sign * int(match[2] or 1) * e
+    return {b: exponents[b] for b in BASE_UNITS if exponents[b]}
+
+
 def _unit_definitions() -> str:
-    return "  <UnitDefinitions>\n" + "".join(
-        f"    <Unit name={quoteattr(u)}/>\n" for u in _units()
-    ) + "  </UnitDefinitions>\n"
+    def unit(name: str) -> str:
+        attrs = " ".join(f'{b}="{e}"' for b, e in base_unit(name).items())
+        return f"    <Unit name={quoteattr(name)}><BaseUnit {attrs}/></Unit>\n"
+
+    return "  <UnitDefinitions>\n" + "".join(unit(u) for u in _units()) + "  </UnitDefinitions>\n"
 
 
 def _input_descriptions() -> list[tuple[str, str, str]]:
@@ -178,8 +206,11 @@ def model_description_fmi3(token: str) -> str:
             "    </Float64>\n"
         )
     out.append("  </ModelVariables>\n  <ModelStructure>\n")
+    # The outputs are the state after the last doStep: no input feeds through to them directly.
+    # The initial unknowns keep the default (they depend on every known: the acceleration at
+    # initialisation comes from the parameters and the contact-force inputs).
     for i in range(v.N_OUTPUTS):
-        out.append(f'    <Output valueReference="{v.VR_OUTPUT_BASE + i}"/>\n')
+        out.append(f'    <Output valueReference="{v.VR_OUTPUT_BASE + i}" dependencies=""/>\n')
     for i in range(v.N_OUTPUTS):
         out.append(f'    <InitialUnknown valueReference="{v.VR_OUTPUT_BASE + i}"/>\n')
     for vr in (v.VR_M, v.VR_C, v.VR_K):
@@ -211,9 +242,11 @@ def model_description_fmi2(token: str) -> str:
         f'<fmiModelDescription fmiVersion="2.0" modelName={quoteattr(MODEL_NAME)} guid="{token}" '
         f'description={quoteattr(DESCRIPTION)} generationTool="railcosim" '
         'variableNamingConvention="flat" numberOfEventIndicators="0">\n',
+        # canNotUseMemoryManagementFunctions: fmi2Functions.c allocates the instance and the FMU
+        # states with calloc/malloc, not through the importer's allocateMemory/freeMemory.
         f'  <CoSimulation modelIdentifier="{MODEL_IDENTIFIER}" '
         'canHandleVariableCommunicationStepSize="true" canGetAndSetFMUstate="true" '
-        'canSerializeFMUstate="true">\n'
+        'canSerializeFMUstate="true" canNotUseMemoryManagementFunctions="true">\n'
         f"    <SourceFiles>\n{files}    </SourceFiles>\n  </CoSimulation>\n",
         _unit_definitions(),
         '  <DefaultExperiment startTime="0" stopTime="1" stepSize="0.001"/>\n',
@@ -243,11 +276,13 @@ def model_description_fmi2(token: str) -> str:
                'causality="output" variability="continuous" initial="calculated"',
                _output_description(i), f"<Real unit={quoteattr(v.output_unit(i))}/>")
         output_indices.append(index)
-    unknowns = "".join(f'      <Unknown index="{i}"/>\n' for i in output_indices)
+    # as in FMI 3: no direct feedthrough; the initial unknowns depend on every known (default)
+    outputs = "".join(f'      <Unknown index="{i}" dependencies=""/>\n' for i in output_indices)
+    initial = "".join(f'      <Unknown index="{i}"/>\n' for i in output_indices)
     out.append(
         "  </ModelVariables>\n  <ModelStructure>\n"
-        f"    <Outputs>\n{unknowns}    </Outputs>\n"
-        f"    <InitialUnknowns>\n{unknowns}    </InitialUnknowns>\n"
+        f"    <Outputs>\n{outputs}    </Outputs>\n"
+        f"    <InitialUnknowns>\n{initial}    </InitialUnknowns>\n"
         "  </ModelStructure>\n</fmiModelDescription>\n"
     )
     return "".join(out)

@@ -118,11 +118,11 @@ def _wheelset_inputs() -> tuple[tuple[str, str, str], ...]:
     items: list[tuple[str, str, str]] = []
     for force, unit in zip(FORCE_NAMES, FORCE_UNITS, strict=True):
         items.append((force, unit, f"generalised contact {force} at the exchange time t_n"))
-    for rate, per in (("", ""), ("_rate", "/s")):
+    for rate, per in (("", ""), ("_rate", ".s")):  # per velocity: N/(m/s) written N.s/m
         for force, funit in zip(FORCE_NAMES, FORCE_UNITS, strict=True):
             for dof in WHEELSET_DOFS:
                 kind = "velocity" if rate else "displacement"
-                items.append((f"d{force}_d{dof}{rate}", f"{funit}/({DOF_UNITS[dof]}{per})",
+                items.append((f"d{force}_d{dof}{rate}", f"{funit}{per}/{DOF_UNITS[dof]}",
                               f"Jacobian of {force} with respect to the wheelset {dof} {kind}"))
     for dof in WHEELSET_DOFS:
         items.append((f"rail_{dof}", DOF_UNITS[dof],
