@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import math
+import os
+import shutil
+import subprocess
+import sys
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree
@@ -14,6 +18,7 @@ from fmpy.validation import validate_fmu
 
 from vehicle_fmu import build
 from vehicle_fmu import variables as v
+from vehicle_fmu.build import FMUBuildError, build_fmu
 from vehicle_fmu.runtime import VehicleFMU, VehicleFMUError
 
 Z_DOFS = [0, 3, 6, 9, 13, 17, 21]
@@ -84,6 +89,21 @@ def test_fmi2_declares_its_own_memory_management(fmu2_path: Path) -> None:
     assert cosim.get("canNotUseMemoryManagementFunctions") == "true"
     # the reason: the C code allocates itself
     assert "calloc(" in (build.C_DIR / "fmi2Functions.c").read_text()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or shutil.which("nm") is None,
+                    reason="needs nm and an ELF shared object")
+@pytest.mark.parametrize("fmi", [3, 2])
+def test_only_fmi_functions_are_exported(fmi: int, fmu3_path: Path, fmu2_path: Path,
+                                         tmp_path: Path) -> None:
+    with zipfile.ZipFile(fmu3_path if fmi == 3 else fmu2_path) as zf:
+        so = next(n for n in zf.namelist() if n.endswith(".so"))
+        library = zf.extract(so, tmp_path)
+    table = subprocess.run(["nm", "-D", "--defined-only", library], capture_output=True, text=True,
+                           check=True, timeout=30).stdout
+    names = {line.split()[-1] for line in table.splitlines() if line.strip()}
+    assert {f"fmi{fmi}DoStep", f"fmi{fmi}GetVersion"} <= names
+    assert {n for n in names if not n.startswith(f"fmi{fmi}")} == set()
 
 
 def test_fmu_is_a_source_fmu_fmpy_can_rebuild(fmu3_path: Path, tmp_path: Path) -> None:
@@ -212,3 +232,105 @@ def test_parameters_cannot_change_after_initialisation(fmu3_path: Path) -> None:
         fmu.initialize()
         with pytest.raises(VehicleFMUError, match="before initialisation"):
             fmu.set_parameters({"carbody.m": 50000.0})
+
+
+# --- railcosim build-fmu: every failure one line ---
+
+def _script(directory: Path, name: str, body: str) -> Path:
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / name
+    path.write_text("#!/bin/sh\n" + body)
+    path.chmod(0o755)
+    return path
+
+
+def test_cmake_found_beside_python_without_path(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    venv_bin = tmp_path / "venv" / "bin"
+    cmake = _script(venv_bin, "cmake", "exit 0\n")
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    monkeypatch.setattr(sys, "executable", str(venv_bin / "python"))
+    assert build.find_cmake() == str(cmake)
+
+
+def test_cmake_found_in_the_cmake_package(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    cmake = pytest.importorskip("cmake")
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "python"))
+    assert Path(build.find_cmake()).parent == Path(cmake.CMAKE_BIN_DIR)
+
+
+def test_no_cmake_is_one_line_saying_what_to_install(monkeypatch: pytest.MonkeyPatch,
+                                                     tmp_path: Path) -> None:
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "python"))
+    monkeypatch.setitem(sys.modules, "cmake", None)  # import cmake fails
+    with pytest.raises(FMUBuildError) as err:
+        build.find_cmake()
+    assert "\n" not in str(err.value) and "pip install cmake" in str(err.value)
+
+
+@pytest.mark.skipif(os.name != "posix", reason="a shell-script cmake")
+def test_build_failure_names_the_first_error_and_the_log(monkeypatch: pytest.MonkeyPatch,
+                                                         tmp_path: Path) -> None:
+    bogus = tmp_path / "bin"
+    _script(bogus, "cmake", "echo 'configuring'\n"
+            "echo \"$(dirname \"$4\")/fmu/sources/model.c:7:3: error: expected ';' before '}'\"\n"
+            "echo 'make: *** [all] Error 2'\nexit 1\n")
+    monkeypatch.setenv("PATH", f"{bogus}{os.pathsep}{os.environ['PATH']}")
+    monkeypatch.setenv("RAILCOSIM_CACHE", str(tmp_path / "cache"))
+    with pytest.raises(FMUBuildError) as err:
+        build_fmu(3)
+    message = str(err.value)
+    assert "\n" not in message
+    assert "failed: model.c:7:3: error: expected ';' before '}' (full log: " in message
+    log = Path(message.rsplit("full log: ", 1)[1].rstrip(")"))
+    assert "configuring" in log.read_text()
+    assert not build.default_fmu_path(3).exists()
+
+
+def test_compiler_error_is_one_line_naming_the_file(monkeypatch: pytest.MonkeyPatch,
+                                                    tmp_path: Path) -> None:
+    broken = tmp_path / "c"
+    shutil.copytree(build.C_DIR, broken)
+    with open(broken / "model.c", "a") as f:
+        f.write("int railcosim_broken(void) { return }\n")
+    monkeypatch.setattr(build, "C_DIR", broken)
+    monkeypatch.setenv("RAILCOSIM_CACHE", str(tmp_path / "cache"))
+    with pytest.raises(FMUBuildError) as err:
+        build_fmu(3)
+    message = str(err.value)
+    assert "\n" not in message and "model.c:" in message and "error:" in message
+    assert str(tmp_path / "cache") in message  # where the log is; not the deleted build directory
+
+
+def test_first_error_of_a_cmake_configure_failure() -> None:
+    log = ("-- The C compiler identification is unknown\n"
+           "CMake Error at CMakeLists.txt:10 (project):\n"
+           "  The CMAKE_C_COMPILER:\n\n    bogus-cc\n\n"
+           "  is not a full path and was not found in the PATH.  Tell CMake where to find it.\n\n"
+           "-- Configuring incomplete, errors occurred!\n")
+    assert build.first_error(log, Path("/tmp/x")) == (
+        "The CMAKE_C_COMPILER: bogus-cc is not a full path and was not found in the PATH")
+
+
+@pytest.mark.parametrize("where", ["under-a-file", "proc"])
+def test_unwritable_out_is_one_line_naming_it(where: str, fmu3_path: Path, tmp_path: Path) -> None:
+    if where == "proc":
+        if not Path("/proc/self").is_dir():
+            pytest.skip("no /proc")
+        out = Path("/proc/v.fmu")
+    else:
+        (tmp_path / "a-file").write_text("")
+        out = tmp_path / "a-file" / "v.fmu"
+    with pytest.raises(FMUBuildError) as err:
+        build_fmu(3, out=out)
+    assert "\n" not in str(err.value) and str(out) in str(err.value)
+    if where == "under-a-file":
+        assert f"{tmp_path / 'a-file'} is not a directory" in str(err.value)
+
+
+def test_out_directory_gets_the_fmu_file_name(fmu3_path: Path, tmp_path: Path) -> None:
+    path = build_fmu(3, out=tmp_path)
+    assert path == tmp_path / fmu3_path.name
+    assert path.read_bytes() == fmu3_path.read_bytes()
+    assert [p.name for p in tmp_path.iterdir()] == [fmu3_path.name]  # no partial file left

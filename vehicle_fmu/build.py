@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import subprocess
+import sys
 import tempfile
 import zipfile
 from pathlib import Path
+from typing import TextIO
 
 from vehicle_fmu import codegen
 
@@ -24,7 +27,8 @@ _HASHED = ("variables.py", "codegen.py", "build.py")
 
 
 class FMUBuildError(RuntimeError):
-    """The FMU could not be built; the message carries the compiler's output."""
+    """The FMU could not be built or written; the message is one line naming the problem (the
+    first compiler or CMake error and where the full build log is, or the path and why)."""
 
 
 def cache_dir() -> Path:
@@ -72,69 +76,148 @@ def _stage(unzip_dir: Path, fmi_version: int, token: str) -> None:
     )
 
 
-def _compile(unzip_dir: Path, build_dir: Path) -> None:
-    from fmpy.build import build_platform_binary
+# -Werror on top of -Wall -Wextra -Wpedantic; only the FMI entry points are exported (FMI's headers
+# mark them visibility("default"), everything else of ours stays hidden).
+CMAKE_OPTIONS = {
+    "CMAKE_C_FLAGS:STRING": "-Werror",
+    "CMAKE_C_STANDARD_LIBRARIES:STRING": "-lm",
+    "CMAKE_C_VISIBILITY_PRESET:STRING": "hidden",
+}
+INSTALL_CMAKE = "install CMake (`pip install cmake` or the system's cmake package) and retry"
 
-    options = {
-        "CMAKE_C_FLAGS:STRING": "-Werror",
-        "CMAKE_C_STANDARD_LIBRARIES:STRING": "-lm",
-    }
-    try:
-        build_platform_binary(unzip_dir, build_dir=build_dir, all_warnings=True,
-                              cmake_options=options)
-    except (subprocess.CalledProcessError, FileNotFoundError) as exc:
-        raise FMUBuildError(f"building the vehicle FMU failed: {exc}") from exc
+
+def find_cmake() -> str:
+    """The cmake a user expects: PATH, else the one beside this Python (a venv's bin, where
+    `pip install cmake` puts it without the venv being activated), else the cmake package's."""
+    found = shutil.which("cmake") or shutil.which("cmake", path=str(Path(sys.executable).parent))
+    if found is None:
+        try:
+            import cmake
+
+            found = shutil.which("cmake", path=cmake.CMAKE_BIN_DIR)
+        except (ImportError, AssertionError, AttributeError):  # absent, or a broken install
+            found = None
+    if found is None:
+        raise FMUBuildError(f"building the vehicle FMU needs cmake, found none: {INSTALL_CMAKE}")
+    return found
+
+
+def first_error(log: str, sources: Path) -> str:
+    """The line of a build log that names the problem: the first compiler error (its file named
+    without the temporary build directory), the first CMake error's message, else the last line."""
+    lines = log.splitlines()
+    for i, line in enumerate(lines):
+        if line.startswith("CMake Error"):
+            body = []
+            for following in lines[i + 1:]:
+                if following and not following.startswith(" "):
+                    break
+                body.append(following.strip())
+            message = " ".join(" ".join(body).split())
+            return message.split(". ")[0].rstrip(".") or line
+        if re.search(r"\berror\b( [A-Z]+\d+)?:", line, re.IGNORECASE):
+            return line.replace(f"{sources.as_posix()}/", "").strip()
+    return next((line.strip() for line in reversed(lines) if line.strip()), "no output")
+
+
+def _run(command: list[str], log: TextIO, echo: bool) -> int:
+    with subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          errors="replace") as proc:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            log.write(line)
+            if echo:
+                sys.stdout.write(line)
+    return proc.returncode
+
+
+def _compile(unzip_dir: Path, build_dir: Path, log_path: Path, echo: bool) -> None:
+    """Configure and build with FMPy's CMake project (as fmpy.build.build_platform_binary does,
+    but with the cmake of find_cmake); the output goes to log_path, and to stdout if echo."""
+    import fmpy
+    from fmpy.build import create_cmake_settings
+
+    cmake = find_cmake()
+    create_cmake_settings(unzip_dir, build_dir, all_warnings=True, cmake_options=dict(CMAKE_OPTIONS))
+    project = (Path(fmpy.__file__).parent / "c-code").as_posix()
+    steps = (["-S", project, "-B", build_dir.as_posix()],
+             ["--build", build_dir.as_posix(), "--target", "install", "--config", "Release"])
+    status = 0
+    with open(log_path, "w") as log:
+        for args in steps:
+            try:
+                status = _run([cmake, *args], log, echo)
+            except OSError as exc:  # found, but not runnable
+                raise FMUBuildError(f"cannot run {cmake}: {exc.strerror or exc}; {INSTALL_CMAKE}") from None
+            if status != 0:
+                break
+    if status != 0:
+        error = first_error(log_path.read_text(errors="replace"), unzip_dir / "sources")
+        raise FMUBuildError(f"building the vehicle FMU failed: {error} (full log: {log_path})")
 
 
 def _zip(unzip_dir: Path, fmu_path: Path) -> None:
-    fmu_path.parent.mkdir(parents=True, exist_ok=True)
-    partial = fmu_path.with_suffix(".fmu.part")
-    with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as zf:
-        for path in sorted(unzip_dir.rglob("*")):
-            if path.is_file():
-                zf.write(path, path.relative_to(unzip_dir).as_posix())
-    partial.replace(fmu_path)  # atomic: a concurrent reader never sees half an FMU
+    fd, partial = tempfile.mkstemp(dir=fmu_path.parent, prefix=fmu_path.name, suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as zf:
+            for path in sorted(unzip_dir.rglob("*")):
+                if path.is_file():
+                    zf.write(path, path.relative_to(unzip_dir).as_posix())
+        os.replace(partial, fmu_path)  # atomic: a concurrent reader never sees half an FMU
+    except BaseException:
+        Path(partial).unlink(missing_ok=True)
+        raise
 
 
-def build_fmu(fmi_version: int = 3, out: Path | None = None, force: bool = False,
+def _writable_dir(directory: Path, what: str) -> None:
+    """Create directory, or raise one FMUBuildError line naming it and why it cannot be."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):  # a file where a directory should be
+        chain = (*reversed(directory.parents), directory)
+        file = next((p for p in chain if p.exists() and not p.is_dir()), directory)
+        raise FMUBuildError(f"cannot write {what}: {file} is not a directory") from None
+    except OSError as exc:
+        raise FMUBuildError(f"cannot write {what}: {exc.strerror or exc} ({exc.filename})") from None
+
+
+def _copy(fmu: Path, out: Path) -> None:
+    """Copy the FMU to out, whole or not at all (through a temporary file beside it)."""
+    _writable_dir(out.parent, str(out))
+    partial: str | None = None
+    try:
+        fd, partial = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".part")
+        with os.fdopen(fd, "wb") as f, open(fmu, "rb") as src:
+            shutil.copyfileobj(src, f)
+        os.replace(partial, out)
+    except OSError as exc:
+        if partial is not None:
+            Path(partial).unlink(missing_ok=True)
+        raise FMUBuildError(f"cannot write {out}: {exc.strerror or exc}") from None
+
+
+def build_fmu(fmi_version: int = 3, out: Path | str | None = None, force: bool = False,
               quiet: bool = True) -> Path:
-    """Build (or reuse) the vehicle FMU and return its path."""
+    """Build (or reuse) the vehicle FMU and return its path: out if given (a directory gets the
+    FMU's file name), else the cached build. Every failure is an FMUBuildError of one line."""
     if fmi_version not in (2, 3):
         raise ValueError(f"fmi_version must be 2 or 3, got {fmi_version}")
     cached = default_fmu_path(fmi_version)
     if force or not cached.exists():
+        _writable_dir(cached.parent, f"the FMU cache {cached.parent} (RAILCOSIM_CACHE moves it)")
         token = codegen.instantiation_token(source_hash(fmi_version))
         with tempfile.TemporaryDirectory(prefix="railcosim-fmu-") as tmp:
             unzip_dir, build_dir = Path(tmp) / "fmu", Path(tmp) / "build"
             build_dir.mkdir()
             _stage(unzip_dir, fmi_version, token)
-            if quiet:
-                _quiet_compile(unzip_dir, build_dir)
-            else:
-                _compile(unzip_dir, build_dir)
+            # the log stays beside the cached FMU, so a failure's message can point at it
+            _compile(unzip_dir, build_dir, cached.with_suffix(".build.log"), echo=not quiet)
             _zip(unzip_dir, cached)
-    if out is not None and Path(out).resolve() != cached.resolve():
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(cached, out)
-        return Path(out)
-    return cached
-
-
-def _quiet_compile(unzip_dir: Path, build_dir: Path) -> None:
-    """Compile with CMake's output captured; show it only when the build fails."""
-    log = build_dir / "build.log"
-    with open(log, "w") as sink:
-        saved_out, saved_err = os.dup(1), os.dup(2)
-        try:
-            os.dup2(sink.fileno(), 1)
-            os.dup2(sink.fileno(), 2)
-            try:
-                _compile(unzip_dir, build_dir)
-            finally:
-                os.dup2(saved_out, 1)
-                os.dup2(saved_err, 2)
-        except FMUBuildError as exc:
-            raise FMUBuildError(f"{exc}\n{log.read_text()}") from exc
-        finally:
-            os.close(saved_out)
-            os.close(saved_err)
+    if out is None:
+        return cached
+    out = Path(out)
+    if out.is_dir():
+        out = out / cached.name
+    if out.resolve() != cached.resolve():
+        _copy(cached, out)
+    return out
