@@ -176,8 +176,10 @@ def test_other_processes_can_watch_the_vehicle_state_live(tmp_path: Path) -> Non
             sub.undeclare()
     assert result.ok
     trace = trace_from_recording(out)
-    # every step's state and the end state (the recording's last record)
-    assert len(states) == result.steps_done + 1 == len(trace.time_ns)
+    # the live state is dropped rather than slowing the run (congestion control DROP), and the
+    # first steps may go out before the subscription has reached the run: what arrives is in
+    # order, and each state is the recording's at its step (the end state is the last record)
+    assert len(trace.time_ns) == result.steps_done + 1 and states
     steps = [s.header.step for s in states]
-    assert steps == sorted(steps) == list(range(result.steps_done + 1))
-    np.testing.assert_array_equal(np.array([s.displacement for s in states]), trace.displacement)
+    assert steps == sorted(set(steps)) and steps[-1] <= result.steps_done
+    np.testing.assert_array_equal(np.array([s.displacement for s in states]), trace.displacement[steps])
