@@ -210,15 +210,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_build_fmu(args: argparse.Namespace) -> int:
-    from vehicle_fmu.build import FMUBuildError, build_fmu
+    from vehicle_fmu.build import build_fmu
 
-    try:
-        path = build_fmu(args.fmi, out=args.out, force=args.force)
-    except FMUBuildError as exc:
-        raise CommandError(str(exc)) from None
-    except OSError as exc:  # --out cannot be written
-        where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(args.out) else ""
-        raise CommandError(f"cannot write {args.out}: {exc.strerror or exc}{where}") from None
+    path = build_fmu(args.fmi, out=args.out, force=args.force)  # FMUBuildError: main's one line
     print(path)
     return 0
 
@@ -320,10 +314,12 @@ def _cmd_track_service(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from vehicle_fmu.errors import FMUBuildError
+
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except CommandError as exc:
+    except (CommandError, FMUBuildError) as exc:  # a build fails the same wherever it is needed
         print(f"railcosim {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -289,9 +289,11 @@ def _check_size(scenario: Scenario, out: Path) -> None:
         raise CommandError(f"the recording would take ~{size_mb:,.0f} MB ({scenario.n_steps:,} steps), "
                            f"more than output.max_size_mb = {limit_mb:g}; shorten run.track_length_m "
                            "or raise the limit (--set output.max_size_mb=...)")
+    # the disk's room, for runs that could fill it (a small one fails to write, if at all, with
+    # the writer's own error)
     where = next((d for d in (out.parent, *out.parent.parents) if d.exists()), Path("."))
     free_mb = shutil.disk_usage(where).free / 1e6
-    if size_mb > free_mb:
+    if size_mb > max(free_mb, 10.0):
         raise CommandError(f"the recording would take ~{size_mb:,.0f} MB, and {where} has "
                            f"{free_mb:,.0f} MB free")
 
@@ -308,7 +310,8 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
 
     if scenario.vehicle_fmu:
         try:
-            require_vehicle_interface(scenario.vehicle_fmu)
+            require_vehicle_interface(scenario.vehicle_fmu, scenario.coupling,
+                                      scenario.vehicle_parameters)
         except InterfaceError as exc:
             raise CommandError(str(exc)) from None
         fmu_path = Path(scenario.vehicle_fmu)
@@ -322,7 +325,11 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
     track_config = scenario.track_config(wheelset_positions_m(params))
     started = time.perf_counter()
 
-    with VehicleFMU(fmu_path, instance_name=run_id) as fmu:
+    try:
+        loaded = VehicleFMU(fmu_path, instance_name=run_id)
+    except VehicleFMUError as exc:  # e.g. a custom FMU's binary that will not load
+        raise CommandError(f"vehicle FMU: {exc}") from None
+    with loaded as fmu:
         try:
             fmu.set_parameters({**params, v.SUBSTEPS_NAME: scenario.run["substeps"]})
             M, C, K = fmu.matrices()

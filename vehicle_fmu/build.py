@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TextIO
 
 from vehicle_fmu import codegen
+from vehicle_fmu.errors import FMUBuildError
 
 C_DIR = Path(__file__).parent / "c"
 PACKAGE_DIR = Path(__file__).parent
@@ -26,9 +27,6 @@ PACKAGE_DIR = Path(__file__).parent
 _HASHED = ("variables.py", "codegen.py", "build.py")
 
 
-class FMUBuildError(RuntimeError):
-    """The FMU could not be built or written; the message is one line naming the problem (the
-    first compiler or CMake error and where the full build log is, or the path and why)."""
 
 
 def cache_dir() -> Path:
