@@ -3,20 +3,32 @@
 FMPy instantiates and initialises the FMU; the per-step calls (set inputs, doStep, get outputs)
 go straight to the shared library with preallocated ctypes arrays, because FMPy's pythonic
 getters allocate new arrays on every call.
+
+An FMU that cannot be loaded (not a zip, no or broken modelDescription.xml, no binary for this
+platform and no sources to build one, refused instantiation) is one VehicleFMUError naming the
+FMU's file, and leaves no extracted copy behind.
 """
 
 from __future__ import annotations
 
 import contextlib
 import ctypes
+import hashlib
+import os
 import shutil
+import subprocess
 import tempfile
+import uuid
+import zipfile
+import zlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import fmpy
 import numpy as np
 from fmpy import extract, read_model_description
+from fmpy.model_description import ModelDescription, ValidationError
 
 from vehicle_fmu import variables as v
 
@@ -46,7 +58,74 @@ class RawCalls(NamedTuple):
 
 
 class VehicleFMUError(RuntimeError):
-    """An FMU call failed; the message carries what the FMU logged."""
+    """An FMU call failed, or the FMU cannot be loaded; the message carries what the FMU logged."""
+
+
+_CORRUPT = (zipfile.BadZipFile, zlib.error, EOFError)  # what a damaged zip raises on reading
+_EXPORT_AGAIN = "copy or export the FMU again"
+
+
+def fmi_version_of(path: str | Path) -> str:
+    """The fmiVersion of the FMU at `path`, after checking it is a zip archive with a well-formed
+    modelDescription.xml; anything else is a VehicleFMUError naming `path` and what to do."""
+    from lxml import etree
+
+    path = Path(path)
+    if not path.is_file():
+        raise VehicleFMUError(f"{path}: no such file")
+    if path.stat().st_size == 0:
+        raise VehicleFMUError(f"{path} is an empty file, not an FMU: {_EXPORT_AGAIN}")
+    if not zipfile.is_zipfile(path):
+        raise VehicleFMUError(f"{path} is not an FMU: it is not a zip archive (or a truncated one); "
+                              f"{_EXPORT_AGAIN}")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            if "modelDescription.xml" not in zf.namelist():
+                raise VehicleFMUError(
+                    f"{path} is not an FMU: its zip has no modelDescription.xml at the top level "
+                    "(zip the FMU folder's contents, not the folder)")
+            xml = zf.read("modelDescription.xml")
+    except _CORRUPT as exc:
+        raise VehicleFMUError(f"{path} is a corrupt zip archive ({exc}): {_EXPORT_AGAIN}") from None
+    try:
+        root = etree.fromstring(xml, base_url="modelDescription.xml")
+    except etree.XMLSyntaxError as exc:
+        raise VehicleFMUError(f"{path}: its modelDescription.xml is not well-formed XML ({exc}): "
+                              "fix it or export the FMU again") from None
+    version = root.get("fmiVersion")
+    if not version:
+        raise VehicleFMUError(f"{path}: its modelDescription.xml has no fmiVersion: fix it or "
+                              "export the FMU again")
+    return version
+
+
+def read_description(path: str | Path) -> ModelDescription:
+    """The model description of the FMU at `path`, read from the zip (so errors name the FMU, not
+    an extracted copy); a file that is no readable FMU is a VehicleFMUError."""
+    fmi_version_of(path)
+    try:
+        return read_model_description(str(path))
+    except ValidationError as exc:
+        more = f" ({len(exc.problems)} problems in all)" if len(exc.problems) > 1 else ""
+        raise VehicleFMUError(f"{path}: its modelDescription.xml is not a valid FMI model "
+                              f"description: {exc.problems[0].rstrip('.')}{more}; fix it or export "
+                              "the FMU again") from None
+    except _CORRUPT as exc:
+        raise VehicleFMUError(f"{path} is a corrupt zip archive ({exc}): {_EXPORT_AGAIN}") from None
+    except Exception as exc:  # FMPy's own checks (e.g. an unsupported FMI version)
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise VehicleFMUError(f"{path}: its model description cannot be read: {first}") from None
+
+
+def platform_dir(fmi_version: int) -> str:
+    """The binaries/ folder of this platform (FMI 3 names it by a tuple, FMI 2 by a word)."""
+    return fmpy.platform_tuple if fmi_version == 3 else fmpy.platform
+
+
+def _first_error(output: str) -> str:
+    lines = [line.strip() for line in output.splitlines() if line.strip()]
+    errors = [line for line in lines if "error" in line.lower()]
+    return (errors or lines or ["no output"])[0]
 
 
 class VehicleFMU:
@@ -63,44 +142,131 @@ class VehicleFMU:
 
             fmu_path = build_fmu(fmi_version or 3)
         self.path = Path(fmu_path)
-        self._unzip_dir = Path(extract(str(self.path), tempfile.mkdtemp(prefix="railcosim-")))
-        md = read_model_description(str(self._unzip_dir))
+        self.log: list[str] = []
+        self._time = 0.0
+        self._fmu: Any = None
+        md = read_description(self.path)
         self.model_description = md
         self.fmi_version = 3 if md.fmiVersion.startswith("3") else 2
         if fmi_version is not None and fmi_version != self.fmi_version:
             raise ValueError(f"{self.path} is an FMI {md.fmiVersion} FMU, not FMI {fmi_version}")
+        if md.coSimulation is None:
+            raise VehicleFMUError(f"{self.path} does not support co-simulation: export it as a "
+                                  "co-simulation FMU")
         self.vr = {var.name: var.valueReference for var in md.modelVariables}
-        self.log: list[str] = []
-        self._time = 0.0
+        self._unzip_dir = Path(tempfile.mkdtemp(prefix="railcosim-"))
+        try:
+            self._load(md, instance_name)
+        except BaseException as exc:
+            self.close()  # the extracted copy goes whatever failed
+            if isinstance(exc, VehicleFMUError) or not isinstance(exc, Exception):
+                raise
+            # the message of a library that failed to load names the extracted copy: say where
+            # in the FMU instead
+            where = str(exc).replace(f"{self._unzip_dir}{os.sep}", "")
+            raise VehicleFMUError(f"{self.path}: loading the FMU failed: {where}") from exc
+        self._initialized = False
+
+    def _load(self, md: ModelDescription, instance_name: str) -> None:
+        try:
+            extract(str(self.path), str(self._unzip_dir))
+        except _CORRUPT as exc:
+            raise VehicleFMUError(f"{self.path} is a corrupt zip archive ({exc}): "
+                                  f"{_EXPORT_AGAIN}") from None
+        self._ensure_binary(md)
         kwargs: dict[str, Any] = dict(
             guid=md.guid, unzipDirectory=str(self._unzip_dir),
             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name,
         )
-        if self.fmi_version == 3:
-            from fmpy.fmi3 import FMU3Slave
+        cwd = os.getcwd()
+        try:  # FMPy changes into the binary's folder to load it, and stays there if that fails
+            if self.fmi_version == 3:
+                from fmpy.fmi3 import FMU3Slave
 
-            self._fmu = FMU3Slave(**kwargs)
-            self._fmu.instantiate(logMessage=self._log3)
-        else:
-            import fmpy
-            from fmpy.fmi2 import (
-                FMU2Slave,
-                fmi2CallbackAllocateMemoryTYPE,
-                fmi2CallbackFreeMemoryTYPE,
-                fmi2CallbackFunctions,
-                fmi2CallbackLoggerTYPE,
-            )
-            from fmpy.logging import addLoggerProxy
+                fmu: Any = FMU3Slave(**kwargs)
+            else:
+                from fmpy.fmi2 import FMU2Slave
 
-            self._callbacks = fmi2CallbackFunctions()
-            self._callbacks.logger = fmi2CallbackLoggerTYPE(self._log2)
-            self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
-            self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
-            addLoggerProxy(ctypes.byref(self._callbacks))
-            self._fmu = FMU2Slave(**kwargs)
-            self._fmu.instantiate(callbacks=self._callbacks)
+                fmu = FMU2Slave(**kwargs)
+        finally:
+            os.chdir(cwd)
+        try:
+            if self.fmi_version == 3:
+                fmu.instantiate(logMessage=self._log3)
+            else:
+                fmu.instantiate(callbacks=self._fmi2_callbacks())
+        except Exception:
+            fmu.freeLibrary()
+            said = f"it logged: {self.log[-1]}" if self.log else "it logged nothing"
+            raise VehicleFMUError(f"{self.path}: the FMU refused to be instantiated ({said}); "
+                                  "export the FMU again or ask its author") from None
+        self._fmu = fmu
         self._prepare_raw_calls()
-        self._initialized = False
+
+    def _fmi2_callbacks(self) -> Any:
+        from fmpy.fmi2 import (
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+        from fmpy.logging import addLoggerProxy
+
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._log2)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+        addLoggerProxy(ctypes.byref(self._callbacks))
+        return self._callbacks
+
+    def _ensure_binary(self, md: ModelDescription) -> None:
+        """A binary for this platform in the extracted FMU: its own, else one built from its C
+        sources the way vehicle_fmu/build.py builds the built-in FMU (FMPy's CMake project),
+        cached by the FMU file's hash so a sweep over a source FMU compiles it once."""
+        from vehicle_fmu.build import cache_dir
+
+        where = platform_dir(self.fmi_version)
+        binaries = self._unzip_dir / "binaries" / where
+        if (binaries / (md.coSimulation.modelIdentifier + fmpy.sharedLibraryExtension)).is_file():
+            return
+        if not md.buildConfigurations:
+            raise VehicleFMUError(f"{self.path} has no binary for {where} and no C sources to build "
+                                  f"one: export it with a binary for {where} or as a source FMU")
+        digest = hashlib.sha256(self.path.read_bytes()).hexdigest()
+        cached = cache_dir() / "fmu-binaries" / digest[:16] / where
+        if not cached.is_dir():
+            self._build_binary(where)
+            staged = cached.with_name(f"{where}.{uuid.uuid4().hex}.part")
+            shutil.copytree(binaries, staged)
+            try:
+                staged.rename(cached)  # atomic: a concurrent load sees all of it or nothing
+            except OSError:  # another process cached it first
+                shutil.rmtree(staged, ignore_errors=True)
+        else:
+            shutil.copytree(cached, binaries, dirs_exist_ok=True)
+
+    def _build_binary(self, where: str) -> None:
+        from fmpy.build import create_cmake_settings
+
+        failed = f"{self.path} has no binary for {where}, and building one from its C sources failed"
+        project = Path(fmpy.__file__).parent / "c-code"
+        with tempfile.TemporaryDirectory(prefix="railcosim-build-") as build:
+            try:
+                create_cmake_settings(self._unzip_dir, build, cmake_options={
+                    "CMAKE_C_STANDARD_LIBRARIES:STRING": "-lm"})  # as build.py: libm linked
+                for command in (["cmake", "-S", str(project), "-B", build],
+                                ["cmake", "--build", build, "--target", "install", "--config",
+                                 "Release"]):
+                    subprocess.run(command, capture_output=True, text=True, check=True)
+            except FileNotFoundError:
+                raise VehicleFMUError(f"{failed}: CMake is not installed (building needs CMake and "
+                                      "a C compiler)") from None
+            except subprocess.CalledProcessError as exc:
+                error = _first_error(exc.stdout + exc.stderr).replace(f"{self._unzip_dir}{os.sep}", "")
+                raise VehicleFMUError(f"{failed}: {error}; fix the sources or export the FMU "
+                                      f"with a binary for {where}") from None
+            except Exception as exc:  # FMPy's reading of the build description
+                raise VehicleFMUError(f"{failed}: {exc}") from None
 
     # logging -------------------------------------------------------------------------------
     def _log3(self, env: object, status: int, category: bytes, message: bytes) -> None:
@@ -215,7 +381,7 @@ class VehicleFMU:
         """Set FMU parameters by name (before initialize). `substeps` is the integer one."""
         for name, value in parameters.items():
             if name not in self.vr:
-                raise KeyError(f"the vehicle FMU has no parameter '{name}'")
+                raise VehicleFMUError(f"the vehicle FMU {self.path} has no parameter '{name}'")
             if name == v.SUBSTEPS_NAME:
                 if int(value) != value:
                     raise ValueError(f"substeps must be an integer, got {value}")
@@ -271,13 +437,13 @@ class VehicleFMU:
 
     # tear-down ------------------------------------------------------------------------------
     def close(self) -> None:
-        if getattr(self, "_fmu", None) is None:
-            return
-        with contextlib.suppress(Exception):  # terminate after an error status may fail
-            self._fmu.terminate()
-        self._fmu.freeInstance()
-        self._fmu = None
-        shutil.rmtree(self._unzip_dir, ignore_errors=True)
+        fmu, self._fmu = getattr(self, "_fmu", None), None
+        if fmu is not None:
+            with contextlib.suppress(Exception):  # terminate after an error status may fail
+                fmu.terminate()
+            fmu.freeInstance()
+        if getattr(self, "_unzip_dir", None) is not None:
+            shutil.rmtree(self._unzip_dir, ignore_errors=True)
 
     def __enter__(self) -> VehicleFMU:
         return self
