@@ -260,9 +260,21 @@ def validate(data: Mapping[str, Any], source: str) -> Scenario:
     return scenario
 
 
+def _fmu_next_to(data: dict[str, Any], scenario_file: Path) -> None:
+    """A relative vehicle.fmu in a scenario file names a file next to it (as a sweep file's
+    scenario does), wherever railcosim runs; a `--set vehicle.fmu` stays relative to the working
+    directory, as any path typed on the command line."""
+    vehicle = data.get("vehicle")
+    fmu = vehicle.get("fmu") if isinstance(vehicle, dict) else None
+    if isinstance(fmu, str) and fmu and not Path(fmu).is_absolute():
+        vehicle["fmu"] = str(scenario_file.parent / fmu)
+
+
 def load_scenario(name_or_path: str | None = None, overrides: Sequence[str] = ()) -> Scenario:
     """Load a packaged scenario by name or a TOML file, apply `--set` overrides, validate."""
     data, source = _read_source(name_or_path or DEFAULT_SCENARIO)
+    if Path(source).is_file():  # a packaged scenario's source is its name
+        _fmu_next_to(data, Path(source))
     for text in overrides:
         _merge(data, parse_override(text))
     return validate(data, source)
