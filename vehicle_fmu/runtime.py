@@ -122,12 +122,6 @@ def platform_dir(fmi_version: int) -> str:
     return fmpy.platform_tuple if fmi_version == 3 else fmpy.platform
 
 
-def _first_error(output: str) -> str:
-    lines = [line.strip() for line in output.splitlines() if line.strip()]
-    errors = [line for line in lines if "error" in line.lower()]
-    return (errors or lines or ["no output"])[0]
-
-
 class VehicleFMU:
     """One instance of the vehicle FMU, from instantiation to free.
 
@@ -234,38 +228,44 @@ class VehicleFMU:
                                   f"one: export it with a binary for {where} or as a source FMU")
         digest = hashlib.sha256(self.path.read_bytes()).hexdigest()
         cached = cache_dir() / "fmu-binaries" / digest[:16] / where
-        if not cached.is_dir():
-            self._build_binary(where)
-            staged = cached.with_name(f"{where}.{uuid.uuid4().hex}.part")
-            shutil.copytree(binaries, staged)
-            try:
-                staged.rename(cached)  # atomic: a concurrent load sees all of it or nothing
-            except OSError:  # another process cached it first
-                shutil.rmtree(staged, ignore_errors=True)
-        else:
+        if cached.is_dir():
             shutil.copytree(cached, binaries, dirs_exist_ok=True)
+            return
+        self._build_binary(where)
+        staged = cached.with_name(f"{where}.{uuid.uuid4().hex}.part")
+        try:
+            shutil.copytree(binaries, staged)
+            staged.rename(cached)  # atomic: a concurrent load sees all of it or nothing
+        except OSError:  # cached first by another process, or an unwritable cache: load on
+            shutil.rmtree(staged, ignore_errors=True)
 
     def _build_binary(self, where: str) -> None:
+        """Compile the extracted FMU's sources into its binaries/ folder: FMPy's CMake project and
+        the cmake and first-error reading of vehicle_fmu/build.py, without its -Werror (not our
+        sources)."""
         from fmpy.build import create_cmake_settings
+
+        from vehicle_fmu.build import find_cmake, first_error
+        from vehicle_fmu.errors import FMUBuildError
 
         failed = f"{self.path} has no binary for {where}, and building one from its C sources failed"
         project = Path(fmpy.__file__).parent / "c-code"
         with tempfile.TemporaryDirectory(prefix="railcosim-build-") as build:
             try:
+                cmake = find_cmake()
                 create_cmake_settings(self._unzip_dir, build, cmake_options={
                     "CMAKE_C_STANDARD_LIBRARIES:STRING": "-lm"})  # as build.py: libm linked
-                for command in (["cmake", "-S", str(project), "-B", build],
-                                ["cmake", "--build", build, "--target", "install", "--config",
-                                 "Release"]):
-                    subprocess.run(command, capture_output=True, text=True, check=True)
-            except FileNotFoundError:
-                raise VehicleFMUError(f"{failed}: CMake is not installed (building needs CMake and "
-                                      "a C compiler)") from None
+                for args in (["-S", str(project), "-B", build],
+                             ["--build", build, "--target", "install", "--config", "Release"]):
+                    subprocess.run([cmake, *args], capture_output=True, text=True, check=True)
             except subprocess.CalledProcessError as exc:
-                error = _first_error(exc.stdout + exc.stderr).replace(f"{self._unzip_dir}{os.sep}", "")
+                # named from the FMU's top (sources/model.c:12:5), not the extracted copy
+                error = first_error(exc.stdout + exc.stderr, self._unzip_dir)
                 raise VehicleFMUError(f"{failed}: {error}; fix the sources or export the FMU "
                                       f"with a binary for {where}") from None
-            except Exception as exc:  # FMPy's reading of the build description
+            except FMUBuildError as exc:  # no cmake
+                raise VehicleFMUError(f"{failed}: {exc}") from None
+            except Exception as exc:  # FMPy's reading of the build description, cmake not runnable
                 raise VehicleFMUError(f"{failed}: {exc}") from None
 
     # logging -------------------------------------------------------------------------------
