@@ -342,8 +342,6 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
                 progress.note("compiling the orchestrator's master kernel (once) …")
             sim, u0 = make_simulator(scenario, fmu, source, M, C, K, gravity)
             live = _StatePublisher(session, run_id) if session is not None else None
-            if out is not None:
-                progress.note(f"recording to {out} (~{expected_size_bytes(n_steps + 1) / 1e6:.1f} MB)")
             try:
                 recorder = Recorder(out, scenario=scenario.data, modal=modal,
                                     versions=versions(fmu_path),
@@ -351,6 +349,8 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
                                     live_port=options.live_port) if out else None
             except RecordingError as exc:
                 raise CommandError(str(exc)) from None
+            if out is not None:
+                progress.note(f"recording to {out} (~{expected_size_bytes(n_steps + 1) / 1e6:.1f} MB)")
             result = RunResult(scenario, out, 0, n_steps, "completed")
             book = _StepBook(scenario, u0, result, progress, recorder, live)
             loop_start, loop_cpu_start = time.perf_counter(), time.thread_time()
