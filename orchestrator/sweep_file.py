@@ -202,11 +202,24 @@ def parse_sweep(data: Mapping[str, Any], source: str, base: Path | None,
         grid[key] = values
     _check_keys(list(fixed), "set")
     _check_keys(list(grid), "grid")
+    # a vehicle FMU named in the sweep file is relative to it, as its scenario is
+    if isinstance(fixed.get("vehicle.fmu"), str):
+        fixed["vehicle.fmu"] = _relative_to(fixed["vehicle.fmu"], base)
+    if "vehicle.fmu" in grid:
+        grid["vehicle.fmu"] = [_relative_to(v, base) if isinstance(v, str) else v
+                               for v in grid["vehicle.fmu"]]
     spec = SweepSpec(name=_string(data, "name", default_name), source=source,
                      scenario=_scenario_ref(data["scenario"], base), transport=transport,
                      fixed=fixed, grid=grid, description=_string(data, "description", ""))
     spec.cases.extend(make_cases(spec))
     return spec
+
+
+def _relative_to(value: str, base: Path | None) -> str:
+    """A path given in a sweep file, made absolute against its folder (a packaged sweep has none:
+    its paths stay relative to the working directory)."""
+    path = Path(value)
+    return value if base is None or not value or path.is_absolute() else str((base / path).resolve())
 
 
 def make_cases(spec: SweepSpec) -> list[Case]:

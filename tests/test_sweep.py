@@ -276,3 +276,16 @@ scenario = "mode2-bounce"
     bounce = [r for r in report.resonances if r["dof"] == "carbody.z"]
     assert len(bounce) == 1 and bounce[0]["nearest_on-track_mode"] == "T1"
     assert abs(bounce[0]["nearest_on-track_speed_kmh"] - peak_kmh) < 1.0
+
+
+def test_a_vehicle_fmu_in_a_sweep_file_is_relative_to_it(tmp_path: Path) -> None:
+    folder = tmp_path / "study"
+    folder.mkdir()
+    spec = load_sweep(str(write(folder / "s.toml", """
+scenario = "mode2-bounce"
+[set]
+vehicle.fmu = "fmus/mine.fmu"
+[grid]
+"run.speed_kmh" = [30, 40]
+""")))
+    assert spec.fixed["vehicle.fmu"] == str((folder / "fmus" / "mine.fmu").resolve())
