@@ -229,3 +229,11 @@ def test_static_load_waits_for_every_wheel_to_be_loaded() -> None:
     calc.step(outputs, contact_with(np.full((4, 2), 0.8 * Q0)))
     np.testing.assert_array_equal(calc.static_wheel_load_N, np.full((4, 2), Q0))
     assert calc.summary()["wheel_unloading"]["max"] == pytest.approx(0.2)
+
+
+def test_a_run_without_lateral_force_has_a_prudhomme_maximum_of_plus_zero() -> None:
+    calc = IndexCalculator(1e-3, 20.0, np.full((4, 2), Q0))
+    for _ in range(5):
+        calc.step(np.zeros(75), contact_with())
+    maxima = calc.summary()["prudhomme"]["max_abs_sum_y_N"].values()
+    assert all(v == 0.0 and math.copysign(1.0, v) == 1.0 for v in maxima)  # not -0.0
