@@ -13,12 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.coupling import DivergenceError, InProcessContact
-from orchestrator.run import make_simulator, wheelset_positions_m
+from orchestrator.coupling import StepRecord
+from orchestrator.run import RunOptions, execute
 from orchestrator.scenario import Scenario, load_scenario
 from vehicle_fmu import variables as v
-from vehicle_fmu.build import build_fmu
-from vehicle_fmu.runtime import VehicleFMU
 
 # the signals the coupling is judged on: name -> DOF indices (normal forces handled apart)
 SIGNALS: dict[str, tuple[int, ...]] = {
@@ -37,35 +35,32 @@ class Trace:
     status: str = "completed"  # or "diverged"
 
 
-def simulate(scenario: Scenario) -> Trace:
-    """The scenario's run with its own coupling, the track model called directly."""
-    from track_service.model import TrackModel
-    from vehicle_fmu.runtime import VehicleFMUError
+class TraceObserver:
+    """Collects a run's displacements and normal forces, step by step (a run observer)."""
 
-    params = scenario.vehicle_parameters
-    times, disp, normal = [], [], []
-    status = "completed"
-    with VehicleFMU(scenario.vehicle_fmu or build_fmu(3), instance_name=scenario.name) as fmu:
-        fmu.set_parameters({**params, v.SUBSTEPS_NAME: scenario.run["substeps"]})
-        M, C, K = fmu.matrices()
-        gravity = float(fmu.get_float64(["gravity"])[0])
-        model = TrackModel.from_config(scenario.track_config(wheelset_positions_m(params)))
-        sim, _ = make_simulator(scenario, fmu, InProcessContact(model), M, C, K, gravity)
-        try:
-            for n in range(scenario.n_steps):
-                rec = sim.step(n)
-                if not np.isfinite(rec.outputs).all():
-                    raise VehicleFMUError("non-finite state")
-                times.append(rec.time_ns)
-                disp.append(rec.outputs[: v.N_DOF].copy())
-                normal.append(rec.contact.normal_force_N.copy())
-        except (VehicleFMUError, DivergenceError):
-            status = "diverged"
-        finally:
-            if hasattr(sim, "close"):
-                sim.close()
-    return Trace(np.array(times, dtype=np.int64), np.array(disp).reshape(-1, v.N_DOF),
-                 np.array(normal).reshape(-1, 4, 2), status)
+    def __init__(self) -> None:
+        self.time_ns: list[int] = []
+        self.displacement: list[np.ndarray] = []
+        self.normal_force_N: list[np.ndarray] = []
+
+    def step_finished(self, record: StepRecord) -> None:
+        self.time_ns.append(record.time_ns)
+        self.displacement.append(record.outputs[: v.N_DOF].copy())
+        self.normal_force_N.append(np.array(record.contact.normal_force_N))
+
+    def trace(self, status: str) -> Trace:
+        return Trace(np.array(self.time_ns, dtype=np.int64),
+                     np.array(self.displacement).reshape(-1, v.N_DOF),
+                     np.array(self.normal_force_N).reshape(-1, 4, 2), status)
+
+
+def simulate(scenario: Scenario) -> Trace:
+    """The scenario's run with its own coupling, the track model called directly, unrecorded:
+    `railcosim run` itself, watched by a TraceObserver."""
+    observer = TraceObserver()
+    result = execute(RunOptions(scenario, record=False, transport="direct", progress=False,
+                                observers=[observer]))
+    return observer.trace("completed" if result.ok else "diverged")
 
 
 def trace_from_recording(path: Path, normal_forces: bool = True) -> Trace:

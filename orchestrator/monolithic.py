@@ -105,3 +105,6 @@ class MonolithicReference:
         return StepRecord(n, n * self.step_ns, np.concatenate([self.u, self.v, self.a]),
                           self._current, {"exchange_rtt_us": 0.0, "fmu_step_us": 0.0,
                                           "interface_residual": 0.0, "iterations": 0})
+
+    def close(self) -> None:
+        """Nothing to release (the Algorithm interface: a co-simulation frees its FMU state)."""

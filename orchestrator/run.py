@@ -15,9 +15,16 @@ from typing import Any
 import numpy as np
 
 from orchestrator import native
-from orchestrator.coupling import CoSimulation, DivergenceError, InProcessContact
+from orchestrator.coupling import CoSimulation, DivergenceError, InProcessContact, StepRecord
 from orchestrator.equilibrium import EquilibriumError, static_equilibrium
 from orchestrator.errors import CommandError
+from orchestrator.observers import (
+    Algorithm,
+    LiveStatePublisher,
+    PeakTracker,
+    RecordingObserver,
+    StepObserver,
+)
 from orchestrator.scenario import Scenario, ScenarioError, load_scenario
 from orchestrator.version import package_version
 from vehicle_fmu import variables as v
@@ -28,7 +35,7 @@ BODIES = ("carbody", "bogie1", "bogie2", "wheelset1", "wheelset2", "wheelset3", 
 
 @dataclass
 class RunOptions:
-    scenario: str | None = None
+    scenario: str | Scenario | None = None  # a name, a file, or a loaded Scenario (then no overrides)
     overrides: Sequence[str] = ()
     out: Path | None = None
     force: bool = False
@@ -39,6 +46,8 @@ class RunOptions:
     progress: bool = True  # on stderr: a bar on a terminal, else a line every few seconds
     record: bool | None = None  # None: as the scenario says
     live_port: int | None = None  # serve the run to Foxglove's WebSocket protocol while recording
+    # told of every completed step after railcosim's own (orchestrator/observers.py)
+    observers: Sequence[StepObserver] = ()
 
 
 @dataclass
@@ -134,6 +143,9 @@ class _Progress:
                              f"{self.total * self.step_s:.2f} s simulated, {rtf:.1f}x real time)\n")
         sys.stderr.flush()
 
+    def step_finished(self, record: StepRecord) -> None:
+        self.update(min(record.step + 1, self.total))
+
     def note(self, text: str) -> None:
         """A line of its own (what the run is doing before its first step)."""
         if self.enabled:
@@ -193,81 +205,36 @@ def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[
         yield client, session
 
 
-class _StatePublisher:
-    """The vehicle state of every step on railcosim/<run_id>/vehicle/state, for live watchers.
+class _Notifier:
+    """Tells the run's observers of each finished step. `settle()` tells them of the pending
+    step; the loop passes it to the next step as the work to do while that step's contact is
+    computed (over Zenoh that hides it in the exchange's wait)."""
 
-    A live view, not a record (the MCAP file is the record): dropped under congestion rather
-    than slowing the run, and batched (not express): an express put writes to the socket in the
-    stepping thread, measured ~100 µs more per step over TCP."""
-
-    def __init__(self, session: Any, run_id: str) -> None:
-        import zenoh
-
-        from track_service import keys
-        from track_service.protocol import VehicleStateEncoder
-        from track_service.zenoh_config import MatchingFlag
-
-        self._encoder = VehicleStateEncoder(run_id)
-        self._pub = session.declare_publisher(keys.vehicle_state_key(run_id), express=False,
-                                              congestion_control=zenoh.CongestionControl.DROP)
-        self._watch = MatchingFlag(self._pub)  # nobody watching: nothing to encode or send
-
-    def publish(self, step: int, time_ns: int, outputs: np.ndarray) -> None:
-        if self._watch.matching:
-            self._pub.put(bytes(self._encoder.encode(step, time_ns, outputs)))
-
-    def close(self) -> None:
-        self._watch.undeclare()
-        self._pub.undeclare()
-
-
-class _StepBook:
-    """What the run does with each finished step: publish it live, track the peaks and contact
-    loss, record it, count it. `settle()` books the pending step; the loop passes it to the next
-    step as the work to do while that step's contact is computed (over Zenoh that hides it in the
-    exchange's wait instead of adding ~40 µs per step)."""
-
-    def __init__(self, scenario: Scenario, u0: np.ndarray, result: RunResult, progress: _Progress,
-                 recorder: Any, live: _StatePublisher | None) -> None:
-        self.pending: Any = None  # the StepRecord of the last step done, not yet booked
-        self.peak, self.loss_steps = np.zeros(v.N_DOF), 0
-        self._u0, self._result, self._progress = u0, result, progress
-        self._recorder, self._live = recorder, live
-        self._start_m, self._speed_mps = scenario.run["start_position_m"], scenario.speed_mps
+    def __init__(self, observers: Sequence[StepObserver], result: RunResult) -> None:
+        self.pending: StepRecord | None = None  # the last step done, not yet told
+        self._observers, self._result = tuple(observers), result
 
     def settle(self) -> None:
         rec, self.pending = self.pending, None
         if rec is None:
             return
         rec.complete()
-        if self._live is not None:
-            self._live.publish(rec.step, rec.time_ns, rec.outputs)
-        np.maximum(self.peak, np.abs(rec.outputs[: v.N_DOF] - self._u0), out=self.peak)
-        contact = rec.contact_at_start  # the values are enough: no ContactResult made (~11 µs)
-        self.loss_steps += int(not contact.in_contact.all())
-        if self._recorder is not None:
-            self._recorder.record_step(rec.step, rec.time_ns, rec.outputs, contact, rec.cosim,
-                                       track_position_m=self._start_m + self._speed_mps * rec.time_ns * 1e-9)
-        # record n is the state at t_n, booked once step n is done; the last, at the end time,
+        for observer in self._observers:
+            observer.step_finished(rec)
+        # record n is the state at t_n, told once step n is done; the last, at the end time,
         # comes after the last step
         self._result.steps_done = min(rec.step + 1, self._result.steps_planned)
-        self._progress.update(self._result.steps_done)
-
-
-def _summary_peaks(peak: np.ndarray) -> dict[str, dict[str, float]]:
-    out: dict[str, dict[str, float]] = {}
-    for i, name in enumerate(v.DOF_NAMES):
-        body, dof = name.split(".")
-        out.setdefault(body, {})[dof] = float(peak[i])
-    return out
 
 
 def execute(options: RunOptions) -> RunResult:
     """Run a scenario; errors before the first step raise CommandError and write nothing."""
-    try:
-        scenario = load_scenario(options.scenario, options.overrides)
-    except ScenarioError as exc:
-        raise CommandError(f"scenario: {exc}") from None
+    if isinstance(options.scenario, Scenario):  # loaded already (the Python API)
+        scenario = options.scenario
+    else:
+        try:
+            scenario = load_scenario(options.scenario, options.overrides)
+        except ScenarioError as exc:
+            raise CommandError(f"scenario: {exc}") from None
     record = scenario.data["output"]["record"] if options.record is None else options.record
     if options.live_port is not None and not record:
         raise CommandError("--live serves what is recorded: it cannot be combined with --no-record")
@@ -341,7 +308,7 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
             if scenario.coupling != "monolithic" and not native.library_path().exists():
                 progress.note("compiling the orchestrator's master kernel (once) …")
             sim, u0 = make_simulator(scenario, fmu, source, M, C, K, gravity)
-            live = _StatePublisher(session, run_id) if session is not None else None
+            live = LiveStatePublisher(session, run_id) if session is not None else None
             try:
                 recorder = Recorder(out, scenario=scenario.data, modal=modal,
                                     versions=versions(fmu_path),
@@ -352,7 +319,14 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
             if out is not None:
                 progress.note(f"recording to {out} (~{expected_size_bytes(n_steps + 1) / 1e6:.1f} MB)")
             result = RunResult(scenario, out, 0, n_steps, "completed")
-            book = _StepBook(scenario, u0, result, progress, recorder, live)
+            peaks = PeakTracker(u0)
+            observers: list[StepObserver] = [peaks]
+            if live is not None:
+                observers.append(live)
+            if recorder is not None:
+                observers.append(RecordingObserver(recorder, scenario.run["start_position_m"],
+                                                   scenario.speed_mps))
+            book = _Notifier([*observers, progress, *options.observers], result)
             loop_start, loop_cpu_start = time.perf_counter(), time.thread_time()
             try:
                 for n in range(n_steps):
@@ -374,14 +348,13 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
             finally:
                 book.settle()  # a step finished before the run stopped is booked too
                 progress.close()
-                if hasattr(sim, "close"):
-                    sim.close()
+                sim.close()
                 if live is not None:
                     live.close()
                 result.loop_s = time.perf_counter() - loop_start
                 result.wall_s = time.perf_counter() - started
-                result.peaks = _summary_peaks(book.peak)
-                result.contact_loss_s = book.loss_steps * step_ns * 1e-9
+                result.peaks = peaks.peaks()
+                result.contact_loss_s = peaks.loss_steps * step_ns * 1e-9
                 if recorder is not None:
                     result.indices = recorder.indices_summary()
                     result.recording_s = recorder.stats.busy_s
@@ -391,7 +364,7 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
 
 
 def make_simulator(scenario: Scenario, fmu: VehicleFMU, source: Any, M: np.ndarray, C: np.ndarray,
-                   K: np.ndarray, gravity_mps2: float) -> tuple[Any, np.ndarray]:
+                   K: np.ndarray, gravity_mps2: float) -> tuple[Algorithm, np.ndarray]:
     """The stepping object of the scenario's coupling, initialised in static equilibrium."""
     from orchestrator.monolithic import MonolithicReference
     from track_service.client import TrackServiceError
@@ -401,7 +374,7 @@ def make_simulator(scenario: Scenario, fmu: VehicleFMU, source: Any, M: np.ndarr
     except (EquilibriumError, TrackServiceError) as exc:
         raise CommandError(f"static equilibrium: {exc}") from None
     if scenario.coupling == "monolithic":
-        sim: Any = MonolithicReference(M, C, K, gravity_mps2, source.model, scenario.step_ns,
+        sim: Algorithm = MonolithicReference(M, C, K, gravity_mps2, source.model, scenario.step_ns,
                                        scenario.run["substeps"])
     else:
         sim = CoSimulation(fmu, source, scenario.coupling, scenario.step_ns,

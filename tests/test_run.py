@@ -299,3 +299,26 @@ def test_a_run_failing_in_its_set_up_leaves_no_file_and_no_recorder_process(tmp_
                            connect=[f"tcp/127.0.0.1:{port}"]))
     assert not list(tmp_path.iterdir())
     assert _live_children() - before == set()  # no recorder process left, forked or spawned
+
+
+def test_a_users_observer_is_told_of_every_recorded_step(tmp_path: Path) -> None:
+    """RunOptions(observers=[...]): the README's own-observer example, against the recording."""
+    from orchestrator.coupling import StepRecord
+    from vehicle_fmu.variables import OUTPUT_NAMES
+
+    class CarbodyAcceleration:
+        def __init__(self) -> None:
+            self.steps: list[int] = []
+            self.z_accel: list[float] = []
+
+        def step_finished(self, record: StepRecord) -> None:
+            self.steps.append(record.step)
+            self.z_accel.append(float(record.outputs[OUTPUT_NAMES.index("carbody.z_accel")]))
+
+    mine = CarbodyAcceleration()
+    out = tmp_path / "watched.mcap"
+    result = execute(RunOptions("default", ["run.track_length_m=5"], out=out, transport="direct",
+                                progress=False, observers=[mine]))
+    assert result.ok
+    assert mine.steps == list(range(result.steps_done + 1))  # every step and the end state
+    np.testing.assert_array_equal(mine.z_accel, read_recording(out)["/vehicle/carbody"]["z_accel"])
