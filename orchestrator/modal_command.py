@@ -20,8 +20,6 @@ from vehicle_fmu.modal_report import table3, table4
 from vehicle_fmu.runtime import VehicleFMUError
 from vehicle_fmu.variables import PARAMETER_NAMES, SUBSTEPS_NAME
 
-N_WHEELS = 8
-
 
 def static_wheel_load_N(M: np.ndarray, gravity_mps2: float) -> float:
     """Static vertical load of one wheel, from the FMU's masses (the vehicle is symmetric)."""
