@@ -276,7 +276,7 @@ class IndexCalculator:
         self._nadal.push_batch(work, out[:, _YQ])
         out[:first_loaded, _DQ] = prev_dq
         out[:first_loaded, _SY_LIMIT] = prev_limit
-        if first_loaded < n_rows:
+        if first_loaded < n_rows and self.static_wheel_load_N is not None:
             loaded = normal_force_N[first_loaded:].reshape(-1, 2 * N_WHEELSETS)
             out[first_loaded:, _DQ] = ((self.static_wheel_load_N.reshape(-1) - loaded)
                                        * self._inv_q0.reshape(-1))
@@ -352,7 +352,7 @@ class IndexCalculator:
             wz_max = wz_mean = np.full(len(SPERLING_CHANNELS), np.nan)
         sperling = {c: {"max": _finite_or_none(wz_max[i]), "mean": _finite_or_none(wz_mean[i])}
                     for i, c in enumerate(SPERLING_CHANNELS)}
-        sections = {
+        sections: dict[str, dict[str, Any]] = {
             "sperling": {
                 **sperling, "windows": len(self._wz_history), "window_s": self.sperling_window_s,
                 "floor_height_m": self.floor_height_m, "limit": self.sperling_limit,
@@ -380,7 +380,7 @@ class IndexCalculator:
                 "passed": _pass(float(np.max(sy_ratio)), 1.0),
             },
         }
-        verdicts = [s["passed"] for s in sections.values()]
+        verdicts = [section["passed"] for section in sections.values()]
         passed = None if None in verdicts else all(verdicts)
         return {**sections, "steps": self._k, "settle_time_s": self._settle_steps * self.dt_s,
                 "passed": passed}

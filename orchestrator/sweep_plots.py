@@ -9,8 +9,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
 from orchestrator.sweep_lines import EXCITED_FLOOR, SHOWN_DOFS, Line
 
@@ -22,7 +26,7 @@ def _unit(dof: str) -> str:
     return "mrad" if dof in ANGLES else "mm"
 
 
-def _panel(ax: object, lines: Sequence[Line], body: str, dof: str) -> None:
+def _panel(ax: Axes, lines: Sequence[Line], body: str, dof: str) -> None:
     import matplotlib.pyplot as plt
     from matplotlib.transforms import blended_transform_factory
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
 
@@ -154,6 +154,11 @@ class Harmonic(Irregularity):
     side_weight: tuple[float, float]  # (left, right)
     side_phase_rad: tuple[float, float] = (0.0, 0.0)
     cosine: bool = False
+    # derived in __post_init__, for the compiled evaluation (CompiledIrregularity.add_harmonic):
+    wavenumber_rad_per_m: float = field(init=False, repr=False, compare=False)
+    # the phase and the factor of the value and its first two x-derivatives: (order, side, 1)
+    order_phase_rad: np.ndarray = field(init=False, repr=False, compare=False)
+    order_scale: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # d^j/dx^j [A sin(kx + φ)] = A k^j sin(kx + φ + jπ/2): one sine call gives all three orders.
@@ -161,9 +166,9 @@ class Harmonic(Irregularity):
         order = np.arange(3)[:, None, None]
         side_phase = self.phase_rad + np.asarray(self.side_phase_rad)[None, :, None]
         shift = 0.5 * math.pi * (order + (1 if self.cosine else 0))
-        object.__setattr__(self, "_k", k)
-        object.__setattr__(self, "_phase", side_phase + shift)  # (order, side, 1)
-        object.__setattr__(self, "_scale", self.amplitude_m * k**order
+        object.__setattr__(self, "wavenumber_rad_per_m", k)
+        object.__setattr__(self, "order_phase_rad", side_phase + shift)
+        object.__setattr__(self, "order_scale", self.amplitude_m * k**order
                            * np.asarray(self.side_weight)[None, :, None])
 
     def _flatten(self, plan: CompiledIrregularity, chain: _Chain) -> None:
@@ -501,9 +506,10 @@ class CompiledIrregularity:
 
     def add_harmonic(self, h: Harmonic, chain: _Chain) -> None:
         row = np.zeros(_H_COLUMNS)
-        row[_H_K], row[_H_DIRECTION], row[_H_CHAIN] = h._k, h.direction, self._chain(chain)
-        row[_H_PHASE:_H_PHASE + 6] = h._phase.ravel()  # (order, side)
-        row[_H_SCALE:_H_SCALE + 6] = h._scale.ravel()
+        row[_H_K], row[_H_DIRECTION] = h.wavenumber_rad_per_m, h.direction
+        row[_H_CHAIN] = self._chain(chain)
+        row[_H_PHASE:_H_PHASE + 6] = h.order_phase_rad.ravel()  # (order, side)
+        row[_H_SCALE:_H_SCALE + 6] = h.order_scale.ravel()
         self._harmonic_rows.append(row)
 
     def add_cosines(self, cosines: np.ndarray, parts: np.ndarray, chain: _Chain) -> None:
