@@ -199,12 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Serve the track irregularities and wheel-rail contact of one "
                                    "or many runs over Eclipse Zenoh (peer mode, multicast "
                                    "scouting off, loopback by default). Ctrl-C stops it.")
-    try:
-        from track_service.cli import add_arguments
-    except ImportError:  # the service part not installed in this checkout
-        add_arguments = None
-    if add_arguments is not None:
-        add_arguments(p)
+    from track_service.cli import add_arguments
+
+    add_arguments(p)
     p.set_defaults(func=_cmd_track_service)
     return parser
 

@@ -13,14 +13,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from track_service.parameters import ContactParameters
 
 from vehicle_fmu.modal import add_wheelset_blocks
 
 
 def on_track_matrices(M: np.ndarray, C: np.ndarray, K: np.ndarray, gravity_mps2: float,
-                      speed_mps: float, contact: object | None = None,
+                      speed_mps: float, contact: ContactParameters | None = None,
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(K + K_c, C + C_c, K_c block, C_c block) at the static wheel load and `speed_mps`."""
     from orchestrator.modal_command import static_wheel_load_N

@@ -19,6 +19,8 @@ from orchestrator.equilibrium import (
     wheelset_blocks,
 )
 from orchestrator.newmark import BETA, GAMMA
+from track_service.model import TrackModel
+from track_service.result import ContactResult
 
 
 class NewtonError(RuntimeError):
@@ -27,7 +29,7 @@ class NewtonError(RuntimeError):
 
 class MonolithicReference:
     def __init__(self, M: np.ndarray, C: np.ndarray, K: np.ndarray, gravity_mps2: float,
-                 track_model: object, step_ns: int, substeps: int, max_newton: int = 30,
+                 track_model: TrackModel, step_ns: int, substeps: int, max_newton: int = 30,
                  relative_tolerance: float = 1e-10) -> None:
         self.M, self.C, self.K = M, C, K
         self.f_g = gravity_force(M, gravity_mps2)
@@ -48,10 +50,9 @@ class MonolithicReference:
         self.u = self.v = self.a = np.zeros(25)
         self.evaluations = 0
 
-    def _contact(self, t_s: float, u: np.ndarray, v: np.ndarray) -> object:
+    def _contact(self, t_s: float, u: np.ndarray, v: np.ndarray) -> ContactResult:
         self.evaluations += 1
-        return self.model.evaluate(0, t_s, t_s, u[WS].reshape(4, 4),  # type: ignore[attr-defined]
-                                   v[WS].reshape(4, 4))
+        return self.model.evaluate(0, t_s, t_s, u[WS].reshape(4, 4), v[WS].reshape(4, 4))
 
     def initialize(self, initial_displacement: np.ndarray, start_ns: int = 0) -> None:
         self.u = initial_displacement.astype(float).copy()

@@ -215,7 +215,7 @@ class ContactModel:
                  as_state(relative_velocity, "relative_velocity"), yaw, float(speed_mps), out, penetration,
                  in_contact)
         wheel = out[:_GF].reshape(11, 4, 2)
-        return WheelsetContact(*wheel[:_IN], in_contact, penetration,  # type: ignore[misc]
+        return WheelsetContact(*wheel[:_IN], in_contact, penetration,  # type: ignore[call-arg]
                                out[_GF:_SJ].reshape(4, 4), out[_SJ:_DJ].reshape(4, 4, 4),
                                out[_DJ:_IRR].reshape(4, 4, 4))
 

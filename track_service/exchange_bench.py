@@ -172,14 +172,14 @@ def run(mode: str, n: int, rounds: int, port: int) -> list[dict[str, Any]]:
                 keep[-1].close()
     if mode == "twoproc":
         cmd = [sys.executable, "-m", "track_service.exchange_bench", "serve", "--port", str(port)]
-        server = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        process = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
-            server.stdout.readline()  # type: ignore[union-attr]  # "ready"
+            process.stdout.readline()  # type: ignore[union-attr]  # "ready"
             with open_session(build_config(connect=[endpoint])) as client:
                 return measure(client, "two processes", n, rounds, other_process=True)
         finally:
-            server.stdin.close()  # type: ignore[union-attr]
-            server.wait(10)
+            process.stdin.close()  # type: ignore[union-attr]
+            process.wait(10)
     raise ValueError(f"unknown mode {mode!r}")
 
 

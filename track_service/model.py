@@ -86,7 +86,7 @@ class TrackModel:
             raise ValueError(f"track must be a table, got {type(track).__name__}")
         track = dict(track)
         lead_in_m = v.number(track.pop("lead_in_m", 0.0), "track.lead_in_m", ge=0.0)
-        irregularity = from_config(track, contact, "track")
+        irregularity: Irregularity = from_config(track, contact, "track")
         if lead_in_m > 0.0:
             # the ramp starts where the front wheelset stands at t = 0
             irregularity = LeadIn(irregularity, start + max(wheelset_x), lead_in_m)

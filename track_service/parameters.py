@@ -83,7 +83,7 @@ class ContactParameters:
         if mapping is None:
             return cls()
         v.table(mapping, path, [f.name for f in fields(cls)])
-        values = {f.name: f.default for f in fields(cls)}
+        values: dict[str, Any] = {f.name: f.default for f in fields(cls)}
         values.update(mapping)
         _validate(values, path)
         return cls(**{key: float(value) for key, value in values.items()})

@@ -121,7 +121,7 @@ def modal_analysis(M: np.ndarray, C: np.ndarray, K: np.ndarray,
 
     elastic = np.flatnonzero(~rigid)
     groups: list[list[int]] = []
-    for i in elastic:
+    for i in map(int, elastic):
         if groups and omega2[i] - omega2[groups[-1][0]] <= 2 * DISTINCT_RTOL * omega2[groups[-1][0]]:
             groups[-1].append(i)
         else:
