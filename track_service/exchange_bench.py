@@ -89,7 +89,7 @@ def _get_queryable(session: zenoh.Session, n: int) -> list[float]:
     for _ in range(n):
         t0 = time.perf_counter_ns()
         replies = list(querier.get(payload=REQUEST))
-        replies[0].ok.payload.to_bytes()  # type: ignore[union-attr]
+        replies[0].ok.payload.to_bytes()
         out.append((time.perf_counter_ns() - t0) / 1e3)
     querier.undeclare()
     return out
