@@ -140,10 +140,9 @@ def test_two_hosts_in_network_namespaces_with_a_router_between(in_process: Path,
             run = ["ip", "netns", "exec", host_b, sys.executable, "-m", "orchestrator", "run",
                    "mode4-bogie-roll", "--out", str(out), "--quiet", "--connect",
                    f"tcp/{router_b}:7447", *(arg for o in OVERRIDES for arg in ("--set", o))]
-            t0 = time.monotonic()
             proc = subprocess.run(run, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr + proc.stdout
-    assert "completed" in proc.stdout and time.monotonic() - t0 < 120
+    assert "completed" in proc.stdout  # (subprocess.run's timeout bounds the time)
     _same_run(in_process, out)
 
 

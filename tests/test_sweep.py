@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from orchestrator.errors import CommandError
+from orchestrator.recording import read_json_metadata
 from orchestrator.sweep import SweepOptions, run_sweep
 from orchestrator.sweep_file import SweepError, load_sweep
 from vehicle_fmu.variables import DOF_NAMES
@@ -74,7 +75,7 @@ track.vertical.wavelength_m = [7.5, 10.0]
 
 
 @pytest.mark.parametrize(("text", "names"), [
-    ('scenario = "default"\nspeed = 3\n[grid]\n"run.speed_kmh" = [30]\n', "unknown key speed"),
+    ('scenario = "default"\nspeed = 3\n[grid]\n"run.speed_kmh" = [30]\n', "speed is not a known key"),
     ('scenario = "default"\n[grid]\n"run.speed_kmh" = []\n', "grid.run.speed_kmh"),
     ('scenario = "default"\n[grid]\n"run.speed_kmh" = 30\n', "grid.run.speed_kmh"),
     ('scenario = "default"\n', "grid is required"),
@@ -160,7 +161,9 @@ def test_small_sweep_recordings_table_and_plots(small_sweep: tuple[Path, Path, s
         assert float(row["carbody.z.amplitude"]) > 1e-4
         assert float(row["wheelset1.z.amplitude"]) == pytest.approx(0.01, rel=0.05)
         assert float(row["carbody.z.peak"]) >= float(row["carbody.z.amplitude"]) * 0.99
-        assert row["indices.passed"] in ("True", "False", "")
+        # the table says what the case's recording says (None: not evaluated, an empty cell)
+        passed = read_json_metadata(out / f"{case}.mcap")["indices"]["passed"]
+        assert row["indices.passed"] == ("" if passed is None else str(passed))
         with (out / f"{case}.mcap").open("rb") as f:
             summary = make_reader(f).get_summary()
         assert summary is not None and summary.statistics.message_count > 0
