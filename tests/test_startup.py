@@ -11,30 +11,32 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
-# In a fresh interpreter: a recorded two-process run (as `railcosim bench` times it), noting the
-# heavy modules loaded when the first step starts.
+# In a fresh interpreter: a recorded two-process run (as `railcosim bench` times it), an observer
+# noting the heavy modules loaded once its first step is done.
 _SCRIPT = """
 import json, sys
 from pathlib import Path
-from orchestrator import bench, coupling
+from orchestrator import bench
 from orchestrator.run import RunOptions, execute
 
 HEAVY = ("numba", "scipy.linalg", "scipy.optimize", "scipy.special")
-seen = []
-step = coupling.CoSimulation.step
 
-def first_step(self, *args, **kwargs):
-    if not seen:
-        seen.append(sorted(m for m in HEAVY if m in sys.modules))
-    return step(self, *args, **kwargs)
 
-coupling.CoSimulation.step = first_step
+class FirstStep:  # a run observer: what is loaded once the first step is done
+    seen = None
+
+    def step_finished(self, record):
+        if self.seen is None:
+            self.seen = sorted(m for m in HEAVY if m in sys.modules)
+
+
+first = FirstStep()
 options = RunOptions("default", ["run.track_length_m=2"], out=Path(sys.argv[1]), force=True,
-                     progress=False, record=True)
+                     progress=False, record=True, observers=[first])
 with bench.track_service_process(bench._free_port()) as endpoint:
     options.connect = [endpoint]
     result = execute(options)
-print(json.dumps({"status": result.status, "heavy": seen[0]}))
+print(json.dumps({"status": result.status, "heavy": first.seen}))
 """
 
 
