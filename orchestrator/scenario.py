@@ -3,7 +3,8 @@
 A scenario names the speed, the track length, the irregularities ([track], validated by the track
 service's own definitions), the contact parameters ([contact]), the coupling scheme, the
 communication step, FMU substeps, vehicle parameter overrides and the output. Every error names
-the key, before anything runs.
+the key, before anything runs: orchestrator/schemas/scenario.schema.json is the one definition of
+the keys, their bounds and defaults (docs/scenarios.md, "Validation").
 """
 
 from __future__ import annotations
@@ -22,36 +23,11 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-COUPLINGS = ("newmark", "explicit", "iterative", "monolithic")
 # Irregularities fade in over this length ahead of the front wheelset, so a run starts in static
 # equilibrium on undisturbed track and meets the irregularity without a jump (docs/scenarios.md).
 DEFAULT_LEAD_IN_M = 10.0
 KMH_TO_MPS = 1.0 / 3.6
 DEFAULT_SCENARIO = "default"
-
-# [run] keys: (type, default, check, what the check says)
-_RUN_KEYS: dict[str, tuple[type, Any, Any, str]] = {
-    "speed_kmh": (float, None, lambda x: 0 < x <= 500, "be in (0, 500] km/h"),
-    "track_length_m": (float, 300.0, lambda x: x > 0, "be positive"),
-    "communication_step_s": (float, 0.001, lambda x: 0 < x <= 0.1, "be in (0, 0.1] s"),
-    "coupling": (str, "newmark", lambda x: x in COUPLINGS, "be one of " + ", ".join(COUPLINGS)),
-    "substeps": (int, 10, lambda x: 1 <= x <= 10000, "be an integer in [1, 10000]"),
-    "start_position_m": (float, 0.0, math.isfinite, "be finite"),
-    "iterations_max": (int, 20, lambda x: 1 <= x <= 1000, "be an integer in [1, 1000]"),
-    "tolerance_N": (float, 1.0, lambda x: x > 0, "be positive"),
-    "service_timeout_s": (float, 5.0, lambda x: 0 < x <= 3600, "be in (0, 3600] s"),
-    # wait for a track service in another process by busy-waiting (track_service/inbox.py)
-    "busy_wait": (bool, True, lambda x: True, ""),
-}
-_OUTPUT_KEYS: dict[str, tuple[type, Any, Any, str]] = {
-    "path": (str, "", lambda x: True, ""),
-    "record": (bool, True, lambda x: True, ""),
-    # a run whose recording would be larger is refused before it starts (a typo in the track
-    # length should not fill a disk); raise it for long runs
-    "max_size_mb": (float, 2000.0, lambda x: x > 0, "be positive"),
-}
-_TOP_KEYS = {"name", "description", "run", "track", "contact", "vehicle", "output"}
-
 
 class ScenarioError(ValueError):
     """A scenario is invalid; the message names the key."""
@@ -159,102 +135,49 @@ def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> None:
             base[key] = copy.deepcopy(value)
 
 
-def _typed(value: Any, kind: type, key: str) -> Any:
-    if kind is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if kind is bool:
-        ok = isinstance(value, bool)
-    elif kind is int:
-        ok = isinstance(value, int) and not isinstance(value, bool)
-    else:
-        ok = isinstance(value, kind)
-    if not ok:
-        raise ScenarioError(f"{key} must be {kind.__name__}, got {type(value).__name__} {value!r}")
-    return value
-
-
-def _section(data: Mapping[str, Any], name: str,
-             spec: dict[str, tuple[type, Any, Any, str]]) -> dict[str, Any]:
-    raw = data.get(name, {})
-    if not isinstance(raw, Mapping):
-        raise ScenarioError(f"{name} must be a table")
-    unknown = sorted(set(raw) - set(spec))
-    if unknown:
-        raise ScenarioError(f"unknown key {name}.{unknown[0]} (known: {', '.join(spec)})")
-    out = {}
-    for key, (kind, default, check, rule) in spec.items():
-        full = f"{name}.{key}"
-        if key not in raw:
-            if default is None:
-                raise ScenarioError(f"{full} is required")
-            out[key] = default
-            continue
-        value = _typed(raw[key], kind, full)
-        if not check(value):
-            raise ScenarioError(f"{full} must {rule}, got {value!r}")
-        out[key] = value
-    return out
-
-
-def _vehicle_section(data: Mapping[str, Any]) -> dict[str, Any]:
+def _vehicle_checks(vehicle: Mapping[str, Any]) -> None:
+    """What the schema cannot know: the FMU file, and its parameters (the project's own FMU's
+    names are known without opening it; a foreign FMU's are checked when it is loaded)."""
     from vehicle_fmu.variables import PARAMETER_NAMES, SUBSTEPS_NAME
 
-    raw = data.get("vehicle", {})
-    if not isinstance(raw, Mapping):
-        raise ScenarioError("vehicle must be a table")
-    unknown = sorted(set(raw) - {"fmu", "parameters"})
-    if unknown:
-        raise ScenarioError(f"unknown key vehicle.{unknown[0]} (known: fmu, parameters)")
-    fmu = _typed(raw.get("fmu", ""), str, "vehicle.fmu")
+    fmu = vehicle["fmu"]
     if fmu and not Path(fmu).is_file():
         raise ScenarioError(f"vehicle.fmu: no such file: {fmu}")
-    params = raw.get("parameters", {})
-    if not isinstance(params, Mapping):
-        raise ScenarioError("vehicle.parameters must be a table of FMU parameter names")
-    checked = {}
-    for name, value in params.items():
-        key = f'vehicle.parameters."{name}"'
+    for name in vehicle["parameters"]:
         if not fmu and name not in PARAMETER_NAMES:
             hint = " (the FMU's substeps is run.substeps)" if name == SUBSTEPS_NAME else ""
-            raise ScenarioError(f"{key}: the vehicle FMU has no parameter '{name}'{hint}")
-        value = _typed(value, float, key)
-        if not math.isfinite(value):
-            raise ScenarioError(f"{key} must be finite, got {value}")
-        checked[name] = value
-    return {"fmu": fmu, "parameters": checked}
+            raise ScenarioError(f'vehicle.parameters."{name}": the vehicle FMU has no parameter '
+                                f"'{name}'{hint}")
 
 
 def _check_track_and_contact(scenario: Scenario) -> None:
-    """Build the track model once: the track service's validators name the bad key."""
+    """The track service's own schema, then its model built once for the rules between keys."""
     from track_service.model import TrackModel
+    from track_service.validation import check_configure
 
+    config = scenario.track_config()
     try:
-        TrackModel.from_config(scenario.track_config())
+        check_configure(config)
+        TrackModel.from_config(config)
     except (ValueError, TypeError, KeyError) as exc:
         raise ScenarioError(str(exc).strip("'\"")) from None
 
 
 def validate(data: Mapping[str, Any], source: str) -> Scenario:
-    unknown = sorted(set(data) - _TOP_KEYS)
-    if unknown:
-        raise ScenarioError(f"unknown key {unknown[0]} (known sections: {', '.join(sorted(_TOP_KEYS))})")
-    for key in ("track", "contact"):
-        if not isinstance(data.get(key, {}), Mapping):
-            raise ScenarioError(f"{key} must be a table")
-    resolved = {
-        "name": _typed(data.get("name", "scenario"), str, "name"),
-        "description": _typed(data.get("description", ""), str, "description"),
-        "run": _section(data, "run", _RUN_KEYS),
-        "track": copy.deepcopy(dict(data.get("track", {}))),
-        "contact": copy.deepcopy(dict(data.get("contact", {}))),
-        "vehicle": _vehicle_section(data),
-        "output": _section(data, "output", _OUTPUT_KEYS),
-    }
+    """Check `data` against orchestrator/schemas/scenario.schema.json, fill its defaults, then the
+    few rules between keys and the track service's own checks."""
+    from track_service.schema import resolve
+
+    try:
+        resolved = resolve(data, "scenario.schema.json")
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
     step_ns = resolved["run"]["communication_step_s"] * 1e9
     if abs(step_ns - round(step_ns)) > 1e-6:
         raise ScenarioError(
             f"run.communication_step_s must be a whole number of nanoseconds, got "
             f"{resolved['run']['communication_step_s']!r}")
+    _vehicle_checks(resolved["vehicle"])
     scenario = Scenario(resolved, source)
     _check_track_and_contact(scenario)
     return scenario

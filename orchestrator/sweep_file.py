@@ -8,7 +8,8 @@
     "track.vertical.wavelength_m" = [7.5, 10.0]
     "run.speed_kmh" = [30, 40, 50]
 
-Keys are scenario keys as `railcosim run --set` takes them. Validated on load; `check_cases`
+Keys are scenario keys as `railcosim run --set` takes them. Validated on load (the file's own keys:
+orchestrator/schemas/sweep.schema.json); `check_cases`
 then loads every case's scenario, so a bad key or value is reported before anything runs.
 """
 
@@ -32,8 +33,6 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-TRANSPORTS = ("direct", "zenoh")
-TOP_KEYS = ("name", "description", "scenario", "transport", "set", "grid")
 # the sweep chooses where each case is recorded (DIR/<case>.mcap) and always records
 RESERVED_PREFIX = "output"
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -153,9 +152,7 @@ def _read(name_or_path: str) -> tuple[dict[str, Any], str, Path | None, str]:
     return data, source, base, default_name
 
 
-def _scenario_ref(value: Any, base: Path | None) -> str:
-    if not isinstance(value, str) or not value:
-        raise SweepError("scenario must be a packaged scenario name or a scenario file path")
+def _scenario_ref(value: str, base: Path | None) -> str:
     path = Path(value)
     if base is not None and (path.suffix == ".toml" or "/" in value) and not path.is_absolute():
         path = base / path  # a file next to the sweep file, wherever the sweep is run from
@@ -169,37 +166,25 @@ def _check_keys(keys: list[str], section: str) -> None:
                              "DIR/<case>.mcap; output keys cannot be set")
 
 
-def _string(data: Mapping[str, Any], key: str, default: str) -> str:
-    value = data.get(key, default)
-    if not isinstance(value, str):
-        raise SweepError(f"{key} must be a string, got {type(value).__name__} {value!r}")
-    return value
-
-
 def parse_sweep(data: Mapping[str, Any], source: str, base: Path | None,
                 default_name: str) -> SweepSpec:
-    unknown = [k for k in data if k not in TOP_KEYS]
-    if unknown:
-        raise SweepError(f"unknown key {unknown[0]} (known: {', '.join(TOP_KEYS)})")
-    if "scenario" not in data:
-        raise SweepError("scenario is required: a packaged scenario name or a scenario file")
-    transport = _string(data, "transport", "direct")
-    if transport not in TRANSPORTS:
-        raise SweepError(f"transport must be one of {', '.join(TRANSPORTS)}, got {transport!r}")
-    for section in ("set", "grid"):
-        if not isinstance(data.get(section, {}), Mapping):
-            raise SweepError(f"{section} must be a table of scenario keys")
-    fixed = _flatten(data.get("set", {}), "set")
-    grid_raw = _flatten(data.get("grid", {}), "grid")
-    if not grid_raw:
-        raise SweepError("grid is required: a table of scenario keys, each with a list of values")
-    grid: dict[str, list[Any]] = {}
-    for key, values in grid_raw.items():
-        if not isinstance(values, list) or not values:
-            raise SweepError(f"grid.{key} must be a non-empty list of values, got {values!r}")
+    """Check `data` against orchestrator/schemas/sweep.schema.json, then what a schema cannot say
+    about the scenario keys in [set] and [grid] (their values are checked case by case)."""
+    from track_service.schema import check, document, resolve
+
+    try:
+        data = resolve({"name": default_name, **data}, "sweep.schema.json")
+        fixed = _flatten(data["set"], "set")
+        grid = _flatten(data["grid"], "grid")
+        for key, values in grid.items():
+            check(values, document("sweep.schema.json")["$defs"]["grid_values"], f"grid.{key}")
+    except ValueError as exc:  # SweepError is one
+        raise SweepError(str(exc)) from None
+    if not grid:
+        raise SweepError("grid must name at least one scenario key with a list of values")
+    for key in grid:
         if key in fixed:
             raise SweepError(f"grid.{key} is also in [set]; give it in one of them")
-        grid[key] = values
     _check_keys(list(fixed), "set")
     _check_keys(list(grid), "grid")
     # a vehicle FMU named in the sweep file is relative to it, as its scenario is
@@ -208,9 +193,9 @@ def parse_sweep(data: Mapping[str, Any], source: str, base: Path | None,
     if "vehicle.fmu" in grid:
         grid["vehicle.fmu"] = [_relative_to(v, base) if isinstance(v, str) else v
                                for v in grid["vehicle.fmu"]]
-    spec = SweepSpec(name=_string(data, "name", default_name), source=source,
-                     scenario=_scenario_ref(data["scenario"], base), transport=transport,
-                     fixed=fixed, grid=grid, description=_string(data, "description", ""))
+    spec = SweepSpec(name=data["name"], source=source, scenario=_scenario_ref(data["scenario"], base),
+                     transport=data["transport"], fixed=fixed, grid=grid,
+                     description=data["description"])
     spec.cases.extend(make_cases(spec))
     return spec
 

@@ -1,7 +1,9 @@
 """Checks for scenario-style mappings: every error names the offending key by its dotted path.
 
-Used by `parameters`, `irregularities` and `model`, so the messages read the same everywhere,
-e.g. ``track.vertical.wavelength_m must be > 0, got -1``.
+`check_configure` checks a whole configure payload against schemas/configure.schema.json (the one
+definition of its keys and bounds, shared with the scenario file; track_service/schema.py). The
+helpers below check the Python API's arguments in `parameters`, `irregularities` and `model`, in
+the same words, e.g. ``track.vertical.wavelength_m must be > 0, got -1``.
 """
 
 from __future__ import annotations
@@ -10,6 +12,14 @@ import math
 import numbers
 from collections.abc import Iterable, Mapping
 from typing import Any
+
+
+def check_configure(config: Any) -> None:
+    """Raise ValueError naming the first key of a configure payload that its schema refuses (the
+    rules between keys are TrackModel.from_config's)."""
+    from track_service.schema import check, document
+
+    check(config, document("configure.schema.json"))
 
 
 def join(path: str, key: str) -> str:
