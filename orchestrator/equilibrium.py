@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from orchestrator.coupling import WS, ContactSource
+from vehicle_fmu import variables as v
 
 Z_DOFS = (0, 3, 6, 9, 13, 17, 21)  # translational z of every body
 
@@ -30,10 +31,10 @@ def generalized_contact(result: object) -> np.ndarray:
 
 def wheelset_blocks(blocks: np.ndarray) -> np.ndarray:
     """(4, 4, 4) per-wheelset (z, y, roll, yaw) blocks as the block-diagonal 25x25 matrix."""
-    J = np.zeros((25, 25))
-    for w in range(4):
-        i = 9 + 4 * w
-        J[i:i + 4, i:i + 4] = blocks[w]
+    J = np.zeros((v.N_DOF, v.N_DOF))
+    for w in range(v.N_WHEELSETS):
+        dofs = v.wheelset_dof_slice(w)
+        J[dofs, dofs] = blocks[w]
     return J
 
 

@@ -17,6 +17,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from vehicle_fmu import variables as v
+
 if TYPE_CHECKING:
     from track_service.parameters import ContactParameters
 
@@ -54,8 +56,8 @@ def vertical_rail_input(wavelength_m: float, wheelset_x_m: Sequence[float], lag_
 def harmonic_response(M: np.ndarray, C_total: np.ndarray, K_total: np.ndarray, k_block: np.ndarray,
                       c_block: np.ndarray, omega_radps: float, rail: np.ndarray) -> np.ndarray:
     """Complex amplitudes (25,) of all DOFs for the complex rail offsets `rail` (4, 4)."""
-    forcing = np.zeros(25, dtype=complex)
-    for j in range(4):
-        forcing[9 + 4 * j: 13 + 4 * j] = (k_block + 1j * omega_radps * c_block) @ rail[j]
+    forcing = np.zeros(v.N_DOF, dtype=complex)
+    for j in range(v.N_WHEELSETS):
+        forcing[v.wheelset_dof_slice(j)] = (k_block + 1j * omega_radps * c_block) @ rail[j]
     dynamic = -omega_radps**2 * M + 1j * omega_radps * C_total + K_total
     return np.linalg.solve(dynamic, forcing)

@@ -56,7 +56,7 @@ def run_libcosim(scenario_name: str, overrides: Sequence[str], out: Path) -> dic
             execution.real_initial_value(slave, v.VR_PARAM_BASE + i, float(value))
     execution.integer_initial_value(slave, v.VR_SUBSTEPS, int(scenario.run["substeps"]))
     inputs = np.zeros(v.N_INPUTS)
-    first = source.contact(0, 0, 0, u0[9:25].reshape(4, 4), np.zeros((4, 4)))
+    first = source.contact(0, 0, 0, u0[v.WHEELSET_DOF_SLICE].reshape(4, 4), np.zeros((4, 4)))
     pack_inputs(inputs, first, jacobians=True)
     input_vrs = list(range(v.VR_INPUT_BASE, v.VR_INPUT_BASE + v.N_INPUTS))
     output_vrs = list(range(v.VR_OUTPUT_BASE, v.VR_OUTPUT_BASE + v.N_OUTPUTS))

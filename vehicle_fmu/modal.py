@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from vehicle_fmu.variables import DOF_NAMES
+from vehicle_fmu.variables import DOF_NAMES, N_WHEELSETS, wheelset_dof_slice
 
 DEFAULT_WAVELENGTHS_M = (1.0, 2.0, 2.5, 3.0, 7.5, 10.0, 18.234)
 # The wavelength the paper pairs with each of its ten modes in Table 4 (DESIGN.md; mode 5's
@@ -159,9 +159,9 @@ def modal_analysis(M: np.ndarray, C: np.ndarray, K: np.ndarray,
 def add_wheelset_blocks(matrix: np.ndarray, block: np.ndarray) -> np.ndarray:
     """`matrix` (25x25) plus the same 4x4 (z, y, roll, yaw) block on every wheelset."""
     out = matrix.copy()
-    for w in range(4):
-        i = 9 + 4 * w
-        out[i:i + 4, i:i + 4] += block
+    for w in range(N_WHEELSETS):
+        dofs = wheelset_dof_slice(w)
+        out[dofs, dofs] += block
     return out
 
 

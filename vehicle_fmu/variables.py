@@ -31,7 +31,15 @@ BODIES: tuple[tuple[str, tuple[str, ...]], ...] = (
 )
 DOF_NAMES: tuple[str, ...] = tuple(f"{body}.{dof}" for body, dofs in BODIES for dof in dofs)
 assert len(DOF_NAMES) == N_DOF
-WHEELSET_DOF_INDEX = tuple(9 + 4 * w for w in range(N_WHEELSETS))  # first DOF of each wheelset
+WHEELSET_DOF_INDEX = tuple(DOF_NAMES.index(f"wheelset{w + 1}.z") for w in range(N_WHEELSETS))
+# the wheelset DOFs of the 25 (the four of a wheelset consecutive, in WHEELSET_DOFS order)
+WHEELSET_DOF_SLICE = slice(WHEELSET_DOF_INDEX[0], WHEELSET_DOF_INDEX[0] + N_WHEELSETS * len(WHEELSET_DOFS))
+
+
+def wheelset_dof_slice(wheelset: int) -> slice:
+    """The (z, y, roll, yaw) DOFs of wheelset number `wheelset` (0..3) among the 25."""
+    first = WHEELSET_DOF_INDEX[wheelset]
+    return slice(first, first + len(WHEELSET_DOFS))
 
 Kind = Literal["positive", "nonnegative", "finite", "gravity"]
 
