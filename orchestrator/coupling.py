@@ -25,9 +25,8 @@ from typing import Protocol
 
 import numpy as np
 
-from orchestrator import native_step
-from orchestrator.native_step import NativeReplyReader, NativeStep
-from track_service.protocol import ContactReplyReader, ns_to_s
+from orchestrator.native_step import NativeStep
+from track_service.protocol import ns_to_s
 from track_service.result import FIELD_SLICES, ContactResult, ContactValues
 from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import VehicleFMU
@@ -38,6 +37,8 @@ N_IN = v.INPUTS_PER_WHEELSET
 _FORCE = FIELD_SLICES["generalized_force"]  # in a contact buffer
 # the rail offset and rate, adjacent in a contact buffer (native_step.NativeStep checks it)
 _RAIL = slice(FIELD_SLICES["rail_offset"].start, FIELD_SLICES["rail_rate"].stop)
+# the stiffness and damping Jacobians, adjacent in a contact buffer (the wire's order)
+_JACOBIANS = slice(FIELD_SLICES["stiffness_jacobian"].start, FIELD_SLICES["damping_jacobian"].stop)
 
 
 # A displacement beyond 1 m or 1 rad is far outside this small-rotation vehicle model: the run
@@ -161,34 +162,23 @@ class StepRecord:
 
 
 class CoSimulation:
-    """Steps the FMU against a contact source with one of the partitioned schemes."""
+    """Steps the FMU against a contact source with one of the partitioned schemes. Every scheme's
+    FMU step is the compiled one (native_step.NativeStep); without the kernels, construction
+    raises native.KernelBuildError (a CommandError)."""
 
     def __init__(self, fmu: VehicleFMU, source: ContactSource, scheme: str, step_ns: int,
-                 iterations_max: int = 20, tolerance_N: float = 1.0, native: bool | None = None) -> None:
-        """`native`: the compiled per-step kernels (orchestrator/native_step.py) for the newmark and
-        explicit schemes and the reply read — True requires them, False runs the Python code,
-        None (default) uses them where they are built. Both give the same trajectory bit for bit."""
+                 iterations_max: int = 20, tolerance_N: float = 1.0) -> None:
         if scheme not in ("newmark", "explicit", "iterative"):
             raise ValueError(f"unknown coupling scheme {scheme!r}")
         self.fmu, self.source, self.scheme = fmu, source, scheme
         self.step_ns, self.h = step_ns, step_ns * 1e-9
         self.iterations_max, self.tolerance_N = iterations_max, tolerance_N
-        self._next: ContactResult | None = None  # contact at t_n already known (iterative)
+        self._native = NativeStep(fmu, scheme != "explicit", self.h)
+        self._next: ContactValues | None = None  # contact at t_n already known (iterative)
         self._predicted_end: np.ndarray | None = None  # force the FMU assumed for t_n (not iterative)
         self._rail_start: np.ndarray | None = None  # rail (offset, rate) at t_n: (2, 4, 4)
         self._end: np.ndarray | None = None  # FMU outputs at the end of the last step (= t_n)
-        # (contact, ku, cv, start, end, rail_start) of the step just done: see _settle_prediction
-        self._to_predict: tuple[ContactResult, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                                np.ndarray] | None = None
         self._state: object | None = None
-        self._native: NativeStep | None = None
-        if native is None:
-            native = native_step.available()
-        if native:
-            if scheme != "iterative":
-                self._native = NativeStep(fmu, scheme != "explicit", self.h)
-            if isinstance(getattr(source, "reply_reader", None), ContactReplyReader):
-                source.reply_reader = NativeReplyReader(source.run_id)  # type: ignore[attr-defined]
 
     def initialize(self, initial_displacement: np.ndarray, start_ns: int = 0) -> None:
         """Set the initial state, the contact at the start as inputs, and initialise the FMU."""
@@ -202,112 +192,75 @@ class CoSimulation:
         self._rail_start = np.stack((first.rail_offset, first.rail_rate))
         self.fmu.initialize(start_ns * 1e-9)
 
-    def _predicted(self, contact: ContactResult, ku: np.ndarray, cv: np.ndarray,
-                   start: np.ndarray, end: np.ndarray, rail_start: np.ndarray) -> np.ndarray:
-        """The force the FMU's linearisation gives at the step end (4, 4)."""
-        if self.scheme == "explicit":
-            return contact.generalized_force.copy()
-        du = (end[WS] - start[WS]).reshape(4, 4) - (contact.rail_offset - rail_start[0])
-        dv = (end[WS_RATE] - start[WS_RATE]).reshape(4, 4) - (contact.rail_rate - rail_start[1])
-        # summed term by term in this order, as master_kernels.c does (einsum's order is its own)
-        force = contact.generalized_force.copy()
-        for j in range(4):
-            force += ku[:, :, j] * du[:, None, j]
-        for j in range(4):
-            force += cv[:, :, j] * dv[:, None, j]
-        return force
-
-    def _settle_prediction(self) -> None:
-        """The prediction of the step just done, computed late: while the next contact is being
-        computed, where it costs no time (it is only needed when that contact arrives)."""
-        if self._to_predict is not None:
-            self._predicted_end = self._predicted(*self._to_predict)
-            self._to_predict = None
+    def _contact(self, step: int, time_ns: int, state: np.ndarray) -> ContactValues:
+        self.source.send(step, time_ns, time_ns + self.step_ns, *wheelset_kinematics(state))
+        return self.source.receive_values()
 
     def step(self, n: int, meanwhile: Callable[[], None] | None = None) -> StepRecord:
         """Communication step n. `meanwhile` is called while the contact at t_n is computed
         (the run records step n − 1 then: that work overlaps the exchange instead of adding to it)."""
+        if self._rail_start is None:
+            raise RuntimeError("CoSimulation.step() before initialize()")
         t_ns = n * self.step_ns
-        end_ns = t_ns + self.step_ns
         # the outputs at t_n: those the previous step ended with (the FMU has not moved since)
         start = self._end if self._end is not None else self.fmu.outputs().copy()
         t0 = time.perf_counter()
-        ask = self._next is None  # iterative: the contact at t_n is the previous step's accepted end
-        if ask:
+        contact = self._next  # iterative: the contact at t_n is the previous step's accepted end
+        if contact is None:
             try:
-                self.source.send(n, t_ns, end_ns, *wheelset_kinematics(start))
+                self.source.send(n, t_ns, t_ns + self.step_ns, *wheelset_kinematics(start))
             except Exception:  # a state the request refuses (non-finite): say that it diverged
                 check_state(start, n, t_ns, self.scheme)
                 raise
         # checked while the contact is computed: a diverged state raises before it is used
         check_state(start, n, t_ns, self.scheme)
-        self._settle_prediction()
         if meanwhile is not None:
             meanwhile()
-        if self._native is not None:
-            got = self.source.receive_values()
-            return self._step_native(n, t_ns, start, got, time.perf_counter() - t0)
-        contact = self.source.receive() if ask else self._next
-        rtt_s = time.perf_counter() - t0 if ask else 0.0
+        rtt_s = 0.0
+        if contact is None:
+            contact = self.source.receive_values()
+            rtt_s = time.perf_counter() - t0
         self._next = None
-        # interface residual of the previous step: its contact at t_n against what the FMU assumed,
-        # computed when the step is booked (StepRecord.complete); the iterative scheme's is that
-        # of its accepted iterate, below (it never has a prediction pending)
+        # interface residual of the previous step: its contact at t_n against what the FMU
+        # assumed, computed when the step is booked (StepRecord.complete), off the critical path
         residual_of = (None if self._predicted_end is None
-                       else (contact.generalized_force, self._predicted_end))
-        residual = 0.0
-        # rail at the step start = what the previous exchange gave as its end
-        rail_start = self._rail_start
-        if rail_start is None:
-            raise RuntimeError("CoSimulation.step() before initialize()")
-        # the contact's arrays are never written to: the Jacobians are used without copies
-        ku, cv = contact.stiffness_jacobian, contact.damping_jacobian
-        iterations, fmu_s = 1, 0.0
+                       else (contact.values[_FORCE].reshape(4, 4), self._predicted_end))
         if self.scheme == "iterative":
-            self._state = self.fmu.get_state() if self._state is None else self._save_state()
-        while True:
-            pack_inputs(self.fmu.inputs, contact, self.scheme != "explicit", ku, cv)
-            t1 = time.perf_counter()
-            self.fmu.set_inputs()
-            self.fmu.do_step(t_ns * 1e-9, self.h)
-            end = self.fmu.outputs().copy()
-            fmu_s += time.perf_counter() - t1
-            if self.scheme != "iterative":
-                self._to_predict = (contact, ku, cv, start, end, rail_start)
-                break
-            predicted = self._predicted(contact, ku, cv, start, end, rail_start)
-            after = self.source.contact(n + 1, end_ns, end_ns + self.step_ns, *wheelset_kinematics(end))
-            residual = float(np.abs(after.generalized_force - predicted).max())
-            if residual <= self.tolerance_N or iterations >= self.iterations_max:
-                self._next = after
-                break
-            ku = 0.5 * (contact.stiffness_jacobian + after.stiffness_jacobian)
-            cv = 0.5 * (contact.damping_jacobian + after.damping_jacobian)
-            self.fmu.set_state(self._state)
-            iterations += 1
-        # the outputs and the rail at this step's end, where the next step starts
-        self._end, self._rail_start = end, np.stack((contact.rail_offset, contact.rail_rate))
+            end, fmu_s, residual, iterations = self._iterate(n, t_ns, start, contact)
+        else:
+            end, self._predicted_end, fmu_s = self._native.step(
+                contact.values, start, self._rail_start, t_ns)
+            residual, iterations = 0.0, 1
+        # the outputs and the rail at this step's end, where the next step starts (the rail a
+        # view of the contact's buffer, no copy)
+        self._end, self._rail_start = end, contact.values[_RAIL].reshape(2, 4, 4)
         return StepRecord(n, t_ns, start, contact, {
             "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": fmu_s / iterations * 1e6,
             "interface_residual": residual, "iterations": iterations,
         }, residual_of)
 
-    def _step_native(self, n: int, t_ns: int, start: np.ndarray, contact: ContactValues,
-                     rtt_s: float) -> StepRecord:
-        """The rest of `step` (newmark, explicit) in master_kernels.c: the same inputs, FMU calls
-        and prediction; the ContactResult is made when the step is booked."""
-        if self._rail_start is None:
-            raise RuntimeError("CoSimulation.step() before initialize()")
-        residual_of = (None if self._predicted_end is None
-                       else (contact.values[_FORCE].reshape(4, 4), self._predicted_end))
-        end, self._predicted_end, fmu_s = self._native.step(  # type: ignore[union-attr]
-            contact.values, start, self._rail_start, t_ns)
-        # the rail at this step's end: a view of the contact's buffer, no copy
-        self._end, self._rail_start = end, contact.values[_RAIL].reshape(2, 4, 4)
-        return StepRecord(n, t_ns, start, contact, {
-            "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": fmu_s * 1e6,
-            "interface_residual": 0.0, "iterations": 1,
-        }, residual_of)
+    def _iterate(self, n: int, t_ns: int, start: np.ndarray,
+                 contact: ContactValues) -> tuple[np.ndarray, float, float, int]:
+        """The iterative scheme's step n: (end outputs, seconds in the FMU, interface residual of
+        the accepted iterate, iterations). Each try is the compiled step from the saved state,
+        with the Jacobians of the contact buffer replaced by the trapezoidal secant after the
+        first; the accepted iterate's look-ahead contact is the next step's contact."""
+        assert self._rail_start is not None
+        self._state = self.fmu.get_state() if self._state is None else self._save_state()
+        buffer, iterations, fmu_s = contact.values, 1, 0.0
+        while True:
+            end, predicted, s = self._native.step(buffer, start, self._rail_start, t_ns)
+            fmu_s += s
+            after = self._contact(n + 1, t_ns + self.step_ns, end)
+            residual = float(np.abs(after.values[_FORCE].reshape(4, 4) - predicted).max())
+            if residual <= self.tolerance_N or iterations >= self.iterations_max:
+                self._next = after
+                return end, fmu_s, residual, iterations
+            if buffer is contact.values:  # the contact's own buffer stays what was received
+                buffer = contact.values.copy()
+            buffer[_JACOBIANS] = 0.5 * (contact.values[_JACOBIANS] + after.values[_JACOBIANS])
+            self.fmu.set_state(self._state)
+            iterations += 1
 
     def end_record(self, n: int, meanwhile: Callable[[], None] | None = None) -> StepRecord:
         """The state at t_n, the end of the last step (n steps done), with its contact and no
@@ -315,15 +268,15 @@ class CoSimulation:
         t_ns = n * self.step_ns
         start = self._end if self._end is not None else self.fmu.outputs().copy()
         check_state(start, n, t_ns, self.scheme)
-        self._settle_prediction()
         if meanwhile is not None:
             meanwhile()
         t0 = time.perf_counter()
-        contact = self._next if self._next is not None else self.source.contact(
-            n, t_ns, t_ns + self.step_ns, *wheelset_kinematics(start))
-        rtt_s = time.perf_counter() - t0 if self._next is None else 0.0
+        contact, rtt_s = self._next, 0.0
+        if contact is None:
+            contact = self._contact(n, t_ns, start)
+            rtt_s = time.perf_counter() - t0
         residual_of = (None if self._predicted_end is None
-                       else (contact.generalized_force, self._predicted_end))
+                       else (contact.values[_FORCE].reshape(4, 4), self._predicted_end))
         return StepRecord(n, t_ns, start, contact, {
             "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": 0.0, "interface_residual": 0.0,
             "iterations": 0}, residual_of)

@@ -1,8 +1,9 @@
-/* The co-simulation master's per-step kernels, each the exact counterpart of Python code that
- * stays as the fallback (tests/test_master_kernels.py compares bits and bytes):
+/* The co-simulation master's per-step kernels, the only implementation of that work
+ * (docs/coupling.md, 2026-12-18: no Python fallback):
  *
- *   railcosim_master_step     coupling.pack_inputs + VehicleFMU.set_inputs, do_step, outputs
- *                             + CoSimulation._predicted (newmark and explicit schemes)
+ *   railcosim_master_step     the FMU inputs in coupling.pack_inputs' layout, set, doStep, get,
+ *                             and the force the FMU's linearisation gives at the step end
+ *                             (every scheme: native_step.NativeStep)
  *   railcosim_read_reply      track_service.protocol.ContactReplyReader.read_values
  *
  * Why: after the exchange stopped sleeping (docs/protocol.md) the orchestrator's own Python work

@@ -1,29 +1,29 @@
 """The orchestrator's native kernels, compiled on first use into one library, loaded with ctypes:
-the master's per-step ones (master_kernels.c).
+the master's per-step ones (master_kernels.c): the FMU step with its inputs and prediction
+(orchestrator/native_step.py) and the read of the contact reply awaited
+(track_service.protocol.ContactReplyReader). They are the only implementation of that work.
 
-Each is the exact counterpart of Python code that stays as the fallback: the FMU step with its
-inputs and prediction and the read of the contact reply awaited (orchestrator/native_step.py).
 Built like the vehicle FMU: with the C compiler of the machine (`$CC`, else `cc`), cached by a
 hash of the sources and flags under the railcosim cache directory (RAILCOSIM_CACHE, else
 $XDG_CACHE_HOME/railcosim or ~/.cache/railcosim, as vehicle_fmu.build), so a machine compiles
-it once (~0.5 s). Whatever goes wrong (no compiler, a failed build, not POSIX,
-RAILCOSIM_NATIVE=0) the Python code runs instead, which gives the same trajectory; `status()`
-says which one runs and why.
+it once (~0.5 s). The vehicle FMU needs that compiler anyway, so there is no Python fallback:
+whatever goes wrong (no compiler, a failed build, not POSIX, a big-endian machine) raises
+`KernelBuildError`, a CommandError: the command line prints it as its one error line.
 """
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import hashlib
 import os
 import subprocess
+import sys
 import tempfile
 import types
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from orchestrator.errors import CommandError
 from vehicle_fmu.build import cache_dir  # the one railcosim cache, beside the FMU builds
 
 SOURCES = (Path(__file__).with_name("master_kernels.c"),)
@@ -39,6 +39,10 @@ _SIGNATURES: dict[str, tuple[Any, list[Any]]] = {
 # Called with the GIL kept (as VehicleFMU binds the FMU's per-step functions: a step of tens of µs
 # that lets a Zenoh callback thread take the GIL makes the stepping thread wait far longer).
 _state: dict[str, Any] = {}
+
+
+class KernelBuildError(CommandError):
+    """The master kernels cannot be built or loaded here: the run cannot step."""
 
 
 def library_path() -> Path:
@@ -65,8 +69,9 @@ def _build(path: Path) -> None:
 
 
 def _load() -> Any:
-    if os.environ.get("RAILCOSIM_NATIVE", "1") == "0":
-        raise OSError("disabled by RAILCOSIM_NATIVE=0")
+    if sys.byteorder != "little":  # railcosim_read_reply copies the wire's values as native doubles
+        raise OSError("they read the protocol's little-endian values as native doubles: "
+                      "not on this big-endian machine")
     if os.name != "posix":
         raise OSError("only built on POSIX systems")
     path = library_path()
@@ -81,26 +86,15 @@ def _load() -> Any:
     return types.SimpleNamespace(**functions)
 
 
-def library() -> Any:
-    """The loaded library (functions as in _SIGNATURES), or None (`status()` says why)."""
+def function(name: str) -> Any:
+    """One kernel of master_kernels.c (built and loaded on first use); raises KernelBuildError."""
     if "lib" not in _state:
         try:
-            _state["lib"], _state["status"] = _load(), "native"
+            _state["lib"] = _load()
         except (OSError, subprocess.SubprocessError, AttributeError) as exc:
-            _state["lib"], _state["status"] = None, f"python ({exc})"
-    return _state["lib"]
-
-
-def function(name: str) -> Any:
-    """One kernel (master_kernels.c), or None."""
-    lib = library()
-    return None if lib is None else getattr(lib, name)
-
-
-def status() -> str:
-    """'native', or 'python (the reason)'."""
-    library()
-    return str(_state["status"])
+            names = " and ".join(src.name for src in SOURCES)
+            raise KernelBuildError(f"the master kernels ({names}) cannot be built: {exc}") from None
+    return getattr(_state["lib"], name)
 
 
 def pointer(a: Any) -> int:
@@ -111,15 +105,3 @@ def pointer(a: Any) -> int:
         return ctypes.addressof(ctypes.c_char.from_buffer(a))
     except (TypeError, ValueError, BufferError):
         return int(a.__array_interface__["data"][0])
-
-
-@contextlib.contextmanager
-def python_only() -> Iterator[None]:
-    """Run the Python fallbacks inside the block (tests compare them with the kernels)."""
-    saved = dict(_state)
-    _state.update(lib=None, status="python (python_only)")
-    try:
-        yield
-    finally:
-        _state.clear()
-        _state.update(saved)

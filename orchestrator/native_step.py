@@ -1,24 +1,20 @@
 """The master's per-step work in compiled code (master_kernels.c), where the kernels are built.
 
-`NativeStep` does what `CoSimulation.step` does between the contact's arrival and the FMU's
-outputs, for the newmark and explicit schemes: the inputs in `pack_inputs`' layout, set, doStep,
-get, and the force the FMU's linearisation gives at the step end (`CoSimulation._predicted`).
-`NativeReplyReader` reads the contact reply awaited as `ContactReplyReader.read_values` does.
-Both give the Python code's results bit for bit (tests/test_master_kernels.py); where the kernels
-are not available (`orchestrator.native.status()`), or with RAILCOSIM_NATIVE=0, the Python code
-runs. Measured in docs/protocol.md ("Where a step's time goes").
+`NativeStep` does what `CoSimulation.step` needs between the contact's arrival and the FMU's
+outputs, for every scheme: the inputs in `coupling.pack_inputs`' layout, set, doStep, get, and
+the force the FMU's linearisation gives at the step end (F + K Δu + C Δu̇, relative to the rail).
+It is the one implementation of that step (docs/coupling.md, 2026-12-18). Measured in
+docs/protocol.md ("Where a step's time goes").
 """
 
 from __future__ import annotations
 
 import ctypes
-import sys
 
 import numpy as np
 
 from orchestrator import native
-from track_service import protocol as p
-from track_service.result import ARRAY_FIELDS, BUFFER_SIZE, FIELD_SLICES, ContactValues
+from track_service.result import ARRAY_FIELDS, FIELD_SLICES
 from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import (
     READING_OUTPUTS,
@@ -30,7 +26,6 @@ from vehicle_fmu.runtime import (
 
 _I64, _PTR, _F64 = ctypes.c_int64, ctypes.c_void_p, ctypes.c_double
 _STEP_FAILED = {1: SETTING_INPUTS, 3: READING_OUTPUTS}  # 2: doStep, with its time
-_FLAGS = FIELD_SLICES["in_contact"]
 
 
 class _Master(ctypes.Structure):
@@ -45,19 +40,11 @@ class _Master(ctypes.Structure):
                 ("step_s", _F64)]
 
 
-def available() -> bool:
-    """The kernels are built, and this machine is little-endian: railcosim_read_reply copies the
-    reply's little-endian float64 values as native doubles."""
-    return sys.byteorder == "little" and native.function("railcosim_master_step") is not None
-
-
 class NativeStep:
     """One FMU communication step from the contact values at its start (see the module)."""
 
     def __init__(self, fmu: VehicleFMU, jacobians: bool, step_s: float) -> None:
-        fn = native.function("railcosim_master_step")
-        if fn is None:
-            raise RuntimeError(f"the master kernels are not available: {native.status()}")
+        fn = native.function("railcosim_master_step")  # or KernelBuildError
         if (v.N_WHEELSETS != 4 or ARRAY_FIELDS["generalized_force"] != (4, 4)
                 or FIELD_SLICES["rail_rate"].start != FIELD_SLICES["rail_offset"].stop):
             raise RuntimeError("master_kernels.c assumes 4 wheelsets of 4 DOFs and the rail rate "
@@ -93,29 +80,3 @@ class NativeStep:
             self._fmu.check_status(self._status.value, what)
             raise VehicleFMUError(f"{what} failed (FMI status {self._status.value})")
         return block[:v.N_OUTPUTS], block[v.N_OUTPUTS:].reshape(4, 4), self._fmu_ns.value * 1e-9
-
-
-class NativeReplyReader(p.ContactReplyReader):
-    """ContactReplyReader whose `read_values` (the per-step path) is master_kernels.c's."""
-
-    def __init__(self, run_id: str) -> None:
-        super().__init__(run_id)
-        if sys.byteorder != "little":
-            raise RuntimeError("the compiled reply reader reads the protocol's little-endian values "
-                               "as native doubles: not on this big-endian machine")
-        self._fn = native.function("railcosim_read_reply")
-        if self._fn is None:
-            raise RuntimeError(f"the master kernels are not available: {native.status()}")
-        self._flags_at, self._n_flags = _FLAGS.start, _FLAGS.stop - _FLAGS.start
-
-    def read_values(self, data: bytes, step: int, time_ns: int, end_time_ns: int,
-                    seq: int) -> ContactValues | None:
-        header = self.expected_header(step, time_ns, end_time_ns, seq)
-        if header is None:
-            return None
-        values = np.empty(BUFFER_SIZE)
-        in_contact = np.empty(ARRAY_FIELDS["in_contact"], dtype=np.bool_)
-        if not self._fn(data, len(data), header, p.HEADER_SIZE, BUFFER_SIZE, self._flags_at,
-                        self._n_flags, native.pointer(values), native.pointer(in_contact)):
-            return None
-        return ContactValues(step, p.ns_to_s(time_ns), p.ns_to_s(end_time_ns), values, in_contact)

@@ -330,27 +330,20 @@ def test_request_reader_accepts_exactly_what_the_decoder_accepts_and_reads_the_s
     assert accepted >= 5 + 5 * 6 * 4  # the originals and the (1e308, 0.5, -0.0, 2.0)-patched ones
 
 
-def _native_reply_reader(run_id: str) -> p.ContactReplyReader:
-    from orchestrator import native, native_step
-
-    if not native_step.available():
-        pytest.skip(f"master kernels not built: {native.status()}")
-    return native_step.NativeReplyReader(run_id)
-
-
-@pytest.mark.parametrize("make_reader", [p.ContactReplyReader, _native_reply_reader],
-                         ids=["python", "compiled"])
-def test_reply_reader_accepts_only_the_awaited_reply_and_reads_it_bitwise(make_reader) -> None:
+def test_reply_reader_accepts_only_the_awaited_reply_and_reads_the_documented_layout() -> None:
+    """The compiled reader accepts nothing the full decoder refuses (the decoder, which explains,
+    sees everything the reader refuses), and what it accepts it reads at the offsets of
+    docs/protocol.md's reply layout, bit for bit."""
     rng = np.random.default_rng(21)
-    reader = make_reader(RUN)
+    reader = p.ContactReplyReader(RUN)
     accepted = 0
     for _ in range(5):
         result = random_result(rng)
         data = bytes(p.ContactReplyEncoder(RUN).encode(result, 7_000_000, 8_000_000, 42))
         for message in _mutations(data, rng):
-            fast = reader.read(message, 7, 7_000_000, 8_000_000, 42)
+            fast = reader.read_values(message, 7, 7_000_000, 8_000_000, 42)
             try:
-                header, full = p.decode_contact_reply(message, RUN)
+                header, _ = p.decode_contact_reply(message, RUN)
             except p.ProtocolError:
                 assert fast is None
                 continue
@@ -361,12 +354,23 @@ def test_reply_reader_accepts_only_the_awaited_reply_and_reads_it_bitwise(make_r
                 continue
             assert fast is not None
             accepted += 1
-            assert (fast.step, fast.time_s, fast.end_time_s) == (full.step, full.time_s, full.end_time_s)
-            for name in ARRAY_FIELDS:
-                got, want = getattr(fast, name), getattr(full, name)
-                assert got.dtype == want.dtype and got.tobytes() == want.tobytes(), name
-            assert fast.normal_force_N.flags.writeable and fast.packed() is not None
+            assert (fast.step, fast.time_s, fast.end_time_s) == (7, 7_000_000 * 1e-9, 8_000_000 * 1e-9)
+            got = fast.result()
+            for field in p.REPLY_LAYOUT:
+                wire = np.frombuffer(message, "<f8", count=field.size // 8, offset=field.offset)
+                value = getattr(got, field.name)
+                assert value.shape == field.shape, field.name
+                if field.name == "in_contact":
+                    assert value.dtype == np.bool_ and np.array_equal(value.ravel(), wire == 1.0)
+                else:
+                    assert value.dtype == np.float64 and value.tobytes() == wire.tobytes(), field.name
+            assert got.normal_force_N.flags.writeable and got.packed() is not None
     assert accepted >= 5
+
+
+def test_a_reply_to_a_request_no_header_can_carry_is_not_read() -> None:
+    data = bytes(p.ContactReplyEncoder(RUN).encode(random_result(np.random.default_rng(23)), 7, 8, 42))
+    assert p.ContactReplyReader(RUN).read_values(data, 7, 7, 8, 2**32) is None  # seq out of range
 
 
 def test_sealed_reply_equals_the_encoded_one() -> None:

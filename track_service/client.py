@@ -49,9 +49,7 @@ class TrackClient:
         self.last_round_trip_s = float("nan")  # of the last contact() exchange, for recording
         self._session = session
         self._encoder = p.ContactRequestEncoder(run_id)
-        # reads the reply awaited; replaceable by an equivalent reader (the orchestrator's
-        # compiled one, orchestrator/native_step.py)
-        self.reply_reader = p.ContactReplyReader(run_id)
+        self._reply_reader = p.ContactReplyReader(run_id)  # compiled: raises if not built
         self._call_lock = threading.Lock()
         self._seq = 0
         self._pending: tuple[int, int, int, int, float] | None = None  # step, times, seq, sent at
@@ -208,7 +206,7 @@ class TrackClient:
                     step=step,
                 )
             reply = data.payload.to_bytes()
-            result = self.reply_reader.read_values(reply, step, time_ns, end_time_ns, seq)
+            result = self._reply_reader.read_values(reply, step, time_ns, end_time_ns, seq)
             if result is not None:  # the reply awaited, well formed: the per-step case
                 break
             # seq sits at header offset 40; a message too short to carry one matches nothing

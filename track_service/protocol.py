@@ -494,15 +494,22 @@ def decode_contact_reply(data: bytes, run_id: str) -> tuple[Header, ContactResul
 class ContactReplyReader:
     """`decode_contact_reply`'s common case for the reply awaited: the orchestrator's per-step path.
 
-    `read(data, step, time_ns, end_time_ns, seq)` returns the ContactResult when `data` is exactly
-    the contact reply of this run to that request (the whole header is known in advance, so one
-    comparison checks it) with finite values and 0/1 contact flags, and None for anything else;
-    decode_contact_reply (or decode_error), which says what is wrong, then decides. It accepts
-    nothing that decode_contact_reply refuses (tests/test_protocol.py).
+    `read_values(data, step, time_ns, end_time_ns, seq)` returns the reply's ContactValues when
+    `data` is exactly the contact reply of this run to that request (the whole header is known in
+    advance, so one comparison checks it) with finite values and 0/1 contact flags, and None for
+    anything else; decode_contact_reply (or decode_error), which says what is wrong, then decides.
+    It accepts nothing that decode_contact_reply refuses (tests/test_protocol.py). The read is
+    the orchestrator's compiled `railcosim_read_reply` (orchestrator/master_kernels.c, ~5 µs a
+    reply less than numpy's; docs/protocol.md, 2026-12-18): only the orchestrator reads replies,
+    and it needs those kernels anyway (orchestrator.native.KernelBuildError if they cannot be
+    built).
     """
 
     def __init__(self, run_id: str) -> None:
+        from orchestrator import native  # the orchestrator's side only: the service never loads it
+
         self._digest = run_digest(run_id)
+        self._read, self._pointer = native.function("railcosim_read_reply"), native.pointer
 
     def expected_header(self, step: int, time_ns: int, end_time_ns: int, seq: int) -> bytes | None:
         """The header the reply to that request has, or None if no reply can have it."""
@@ -514,23 +521,16 @@ class ContactReplyReader:
 
     def read_values(self, data: bytes, step: int, time_ns: int, end_time_ns: int,
                     seq: int) -> ContactValues | None:
-        """`read` without making the ContactResult (ContactValues.result() makes it)."""
-        if len(data) != HEADER_SIZE + _REPLY_BODY:
-            return None
         header = self.expected_header(step, time_ns, end_time_ns, seq)
-        if header is None or not data.startswith(header):
+        if header is None:
             return None
-        values = np.frombuffer(data, F64, offset=HEADER_SIZE).astype(np.float64)  # as decode_contact_reply
-        flags = values[_IN_CONTACT]
-        in_contact = flags == 1.0
-        if not np.isfinite(values).all() or not (flags == in_contact).all():
+        values = np.empty(_REPLY_BODY // 8)
+        in_contact = np.empty(ARRAY_FIELDS["in_contact"], dtype=np.bool_)
+        if not self._read(data, len(data), header, HEADER_SIZE, values.size, _IN_CONTACT.start,
+                          _IN_CONTACT.stop - _IN_CONTACT.start, self._pointer(values),
+                          self._pointer(in_contact)):
             return None
-        return ContactValues(step, ns_to_s(time_ns), ns_to_s(end_time_ns), values,
-                             in_contact.reshape(ARRAY_FIELDS["in_contact"]))
-
-    def read(self, data: bytes, step: int, time_ns: int, end_time_ns: int, seq: int) -> ContactResult | None:
-        got = self.read_values(data, step, time_ns, end_time_ns, seq)
-        return None if got is None else got.result()
+        return ContactValues(step, ns_to_s(time_ns), ns_to_s(end_time_ns), values, in_contact)
 
 
 # ---------------------------------------------------------------- irregularity (published)

@@ -97,35 +97,27 @@ class _Run:
             f"expected {self.last_step + 1} (or {self.last_step} again)"
         )
 
-    def serve_fast(self, data: bytes) -> bool:
-        """Answer the common request — well formed, in order, for a model that evaluates into a
-        buffer — with the contact kernel writing straight into the reply (~40 Python operations
-        fewer per step than `TrackService._serve`). False: nothing was sent, and `_serve`, which
-        checks everything and explains any refusal, must answer instead."""
+    def reply(self, step: int, time_ns: int, end_ns: int, seq: int, displacement: np.ndarray,
+              velocity: np.ndarray) -> tuple[bytearray, np.ndarray]:
+        """(the reply, the irregularity under the wheelsets) of an in-order request (hold
+        `lock`); raises if the model fails. A model that evaluates into a buffer (TrackModel)
+        writes straight into the reply: no ContactResult is made (docs/protocol.md)."""
+        time_s, end_s = p.ns_to_s(time_ns), p.ns_to_s(end_ns)
         evaluate_into = getattr(self.model, "evaluate_into", None)
-        if evaluate_into is None:
-            return False
-        with self.lock:
-            request = self.request_reader.read(data)
-            if request is None:
-                return False
-            step, time_ns, end_ns, seq, displacement, velocity = request
-            if self.order_error(step, time_ns) is not None:
-                return False
-            try:
-                evaluate_into(p.ns_to_s(time_ns), p.ns_to_s(end_ns), displacement, velocity,
-                              self.reply_encoder.body, self.in_contact)
-                payload = self.reply_encoder.seal(step, time_ns, end_ns, seq)
-            except Exception:  # _serve evaluates again and reports the failure
-                return False
-            self.answered(payload, step, time_ns, end_ns,
-                          self.reply_encoder.body[_IRREGULARITY].reshape(_IRREGULARITY_SHAPE))
-            return True
+        if evaluate_into is not None:
+            evaluate_into(time_s, end_s, displacement, velocity, self.reply_encoder.body,
+                          self.in_contact)
+            return (self.reply_encoder.seal(step, time_ns, end_ns, seq),
+                    self.reply_encoder.body[_IRREGULARITY].reshape(_IRREGULARITY_SHAPE))
+        result = self.model.evaluate(step, time_s, end_s, displacement, velocity)
+        if result.step != step:
+            raise ValueError(f"model answered step {result.step} for step {step}")
+        return self.reply_encoder.encode(result, time_ns, end_ns, seq), result.irregularity_m
 
     def answered(self, payload: bytearray, step: int, time_ns: int, end_ns: int,
                  irregularity_m: np.ndarray) -> None:
-        """Send the reply of a step, whichever path computed it (hold `lock`): note the step,
-        publish the irregularity to whoever watches, prepare the next step's track."""
+        """Send the reply of a step (hold `lock`): note the step, publish the irregularity to
+        whoever watches, prepare the next step's track."""
         self.reply_pub.put(payload)
         self.last_step, self.last_time_ns, self.last_end_time_ns = step, time_ns, end_ns
         if self.irregularity_watch is not None and self.irregularity_watch.matching:
@@ -331,53 +323,53 @@ class TrackService:
     def _on_contact_request(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
-        run = self._by_request_key.get(key)  # a copy-on-write dict: read without the lock
-        if run is not None and run.serve_fast(data):
-            return
         try:
-            run_id = keys.run_id_from_key(key)
-        except ValueError:
-            return  # not a concrete run key: there is nowhere to reply
-        try:
-            self._serve(run_id, data)
+            self._serve(key, data)
         except Exception as exc:  # never let a request go unanswered
+            try:
+                run_id = keys.run_id_from_key(key)
+            except ValueError:
+                return
             log.exception("contact request for run %s failed", run_id)
             self._send_error(run_id, p.ErrorCode.MODEL_FAILED, f"{type(exc).__name__}: {exc}", data)
 
-    def _serve(self, run_id: str, data: bytes) -> None:
-        try:
-            req = p.decode_contact_request(data, run_id)
-        except p.ProtocolError as exc:
-            self._send_error(run_id, exc.code, str(exc), data)
-            return
-        with self._lock:
-            run = self._runs.get(run_id)
-        if run is None:
-            msg = (
-                f"run {run_id!r} is not configured: send a configure request to "
-                f"{keys.configure_key(run_id)} first"
-            )
-            self._send_error(run_id, p.ErrorCode.NOT_CONFIGURED, msg, data)
-            return
-        h = req.header
+    def _serve(self, key: str, data: bytes) -> None:
+        """Answer one request. The common one — well formed, of a configured run — is read by
+        the run's ContactRequestReader in a handful of operations; anything it refuses goes to
+        the full decoder, which says what is wrong in the error reply."""
+        run = self._by_request_key.get(key)  # a copy-on-write dict: read without the lock
+        request = None if run is None else run.request_reader.read(data)
+        if request is None:
+            try:
+                run_id = keys.run_id_from_key(key)
+            except ValueError:
+                return  # not a concrete run key: there is nowhere to reply
+            try:
+                h = p.decode_contact_request(data, run_id).header
+            except p.ProtocolError as exc:
+                self._send_error(run_id, exc.code, str(exc), data)
+                return
+            if run is None:
+                msg = (
+                    f"run {run_id!r} is not configured: send a configure request to "
+                    f"{keys.configure_key(run_id)} first"
+                )
+                self._send_error(run_id, p.ErrorCode.NOT_CONFIGURED, msg, data)
+                return
+            raise RuntimeError(f"request for step {h.step} decoded, but its reader refused it")
+        step, time_ns, end_ns, seq, displacement, velocity = request
         with run.lock:  # one request of a run at a time, in order
-            reason = run.order_error(h.step, h.time_ns)
+            reason = run.order_error(step, time_ns)
             if reason is not None:
-                self._send_error(run_id, p.ErrorCode.OUT_OF_ORDER, reason, data, run)
+                self._send_error(run.run_id, p.ErrorCode.OUT_OF_ORDER, reason, data, run)
                 return
             try:
-                result = run.model.evaluate(
-                    h.step, p.ns_to_s(h.time_ns), p.ns_to_s(h.end_time_ns),
-                    req.displacement, req.velocity,
-                )  # fmt: skip
-                if result.step != h.step:
-                    raise ValueError(f"model answered step {result.step} for step {h.step}")
-                payload = run.reply_encoder.encode(result, h.time_ns, h.end_time_ns, h.seq)
+                payload, irregularity_m = run.reply(step, time_ns, end_ns, seq, displacement, velocity)
             except Exception as exc:  # includes a non-finite result: never send it
-                msg = f"model failed at step {h.step}: {type(exc).__name__}: {exc}"
-                self._send_error(run_id, p.ErrorCode.MODEL_FAILED, msg, data, run)
+                msg = f"model failed at step {step}: {type(exc).__name__}: {exc}"
+                self._send_error(run.run_id, p.ErrorCode.MODEL_FAILED, msg, data, run)
                 return
-            run.answered(payload, h.step, h.time_ns, h.end_time_ns, result.irregularity_m)
+            run.answered(payload, step, time_ns, end_ns, irregularity_m)
 
     def _send_error(
         self,
