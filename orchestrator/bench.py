@@ -388,8 +388,9 @@ def format_table(b: dict[str, Any]) -> str:
                      + ("yes" if b["libcosim_equals_ours"] else
                         f"no, max |difference| {b['libcosim_max_abs_difference']:.3g} m: libcosim "
                         "passes each doStep the difference of two double time points (0.010 − "
-                        "0.009 = 0.0010000000000000009 s) where we pass the exact step; with its "
-                        "step sizes the trajectories are identical (tests/test_libcosim.py)"))
+                        "0.009 = 0.0010000000000000009 s) where we pass the exact step (with its "
+                        "step sizes the Python step, since replaced by the compiled one, gave "
+                        "libcosim's trajectory bit for bit: docs/coupling.md)"))
     lines += ["", "targets:"]
     for t in b["targets"]:
         lines.append(f"  [{'met' if t['met'] else 'MISSED'}] {t['target']}: {t['value']:.4g}"

@@ -39,24 +39,3 @@ def test_libcosim_trajectory_matches_ours_to_round_off(libcosim_trace, tmp_path:
     assert ours.displacement.shape == libcosim_trace.displacement.shape
     scale = np.abs(ours.displacement).max()
     assert np.abs(ours.displacement - libcosim_trace.displacement).max() < 1e-8 * scale
-
-
-def test_with_libcosims_step_sizes_the_trajectories_are_identical(libcosim_trace, tmp_path: Path,
-                                                                  monkeypatch) -> None:
-    from orchestrator import native_step
-    from vehicle_fmu.runtime import VehicleFMU
-
-    exact = VehicleFMU.do_step
-
-    def libcosim_style(self, time_s: float, step_s: float) -> None:
-        step_ns = round(step_s * 1e9)
-        n = round(time_s / step_s)
-        start, end = n * step_ns / 1e9, (n + 1) * step_ns / 1e9
-        exact(self, start, end - start)
-
-    monkeypatch.setattr(VehicleFMU, "do_step", libcosim_style)
-    # the step sizes are reproduced in the Python wrapper's do_step, which the compiled step does
-    # not call (that one gives the Python path's trajectory bit for bit: test_master_kernels)
-    monkeypatch.setattr(native_step, "available", lambda: False)
-    ours = _ours(tmp_path)
-    np.testing.assert_array_equal(ours.displacement, libcosim_trace.displacement)
