@@ -34,8 +34,7 @@ from typing import Any
 
 import numpy as np
 
-ROWS = ("monolithic", "in-process", "zenoh-one-process", "zenoh-two-process", "fmpy-simulate_fmu",
-        "libcosim")
+ROWS = ("monolithic", "in-process", "zenoh-one-process", "zenoh-two-process", "fmpy-simulate_fmu", "libcosim")
 OVERHEAD_PAIRS = 5  # runs with and without recording for the recording overhead (3 were too few: a
 # run without recording alone varied 0.40–0.56 s within one bench)
 # stolen CPU share above which the timing ratios are the host's (docs/performance.md)
@@ -63,8 +62,12 @@ def _free_port() -> int:
 def track_service_process(port: int) -> Iterator[str]:
     """`railcosim track-service` in its own process, listening on loopback."""
     endpoint = f"tcp/127.0.0.1:{port}"
-    proc = subprocess.Popen([sys.executable, "-m", "track_service", "--listen", endpoint],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "track_service", "--listen", endpoint],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         line = proc.stdout.readline()  # type: ignore[union-attr]
         if "listening" not in line:
@@ -77,12 +80,11 @@ def track_service_process(port: int) -> Iterator[str]:
 
 # ---------------------------------------------------------------- rows (run in a child process)
 
-def _run_row(row: str, scenario: str, overrides: Sequence[str], out: Path,
-             record: bool) -> dict[str, Any]:
+
+def _run_row(row: str, scenario: str, overrides: Sequence[str], out: Path, record: bool) -> dict[str, Any]:
     from orchestrator.run import RunOptions, execute
 
-    options = RunOptions(scenario, list(overrides), out=out, force=True, progress=False,
-                         record=record)
+    options = RunOptions(scenario, list(overrides), out=out, force=True, progress=False, record=record)
     if row == "monolithic":
         options.overrides = [*overrides, "run.coupling=monolithic"]
         options.transport = "direct"
@@ -99,10 +101,13 @@ def _run_row(row: str, scenario: str, overrides: Sequence[str], out: Path,
     wall = time.perf_counter() - t0
     if not result.ok:
         raise RuntimeError(f"{row}: {result.status}: {result.message}")
-    return {"wall_s": wall, "steps": result.steps_done,
-            "sim_s": result.steps_done * result.scenario.step_ns * 1e-9,
-            "us_per_exchange": result.loop_s / result.steps_done * 1e6,
-            "cpu_s": result.cpu_s}
+    return {
+        "wall_s": wall,
+        "steps": result.steps_done,
+        "sim_s": result.steps_done * result.scenario.step_ns * 1e-9,
+        "us_per_exchange": result.loop_s / result.steps_done * 1e6,
+        "cpu_s": result.cpu_s,
+    }
 
 
 def _simulate_fmu_row(scenario_name: str, overrides: Sequence[str]) -> dict[str, Any]:
@@ -114,13 +119,21 @@ def _simulate_fmu_row(scenario_name: str, overrides: Sequence[str]) -> dict[str,
     scenario = load_scenario(scenario_name, overrides)
     h = scenario.step_ns * 1e-9
     t0 = time.perf_counter()
-    simulate_fmu(str(build_fmu(3)), stop_time=scenario.n_steps * h, step_size=h,
-                 output_interval=h, start_values={"substeps": scenario.run["substeps"],
-                                                  **scenario.vehicle_parameters},
-                 fmi_type="CoSimulation")
+    simulate_fmu(
+        str(build_fmu(3)),
+        stop_time=scenario.n_steps * h,
+        step_size=h,
+        output_interval=h,
+        start_values={"substeps": scenario.run["substeps"], **scenario.vehicle_parameters},
+        fmi_type="CoSimulation",
+    )
     wall = time.perf_counter() - t0
-    return {"wall_s": wall, "steps": scenario.n_steps, "sim_s": scenario.n_steps * h,
-            "us_per_exchange": wall / scenario.n_steps * 1e6}
+    return {
+        "wall_s": wall,
+        "steps": scenario.n_steps,
+        "sim_s": scenario.n_steps * h,
+        "us_per_exchange": wall / scenario.n_steps * 1e6,
+    }
 
 
 def _libcosim_row(scenario_name: str, overrides: Sequence[str], out: Path) -> dict[str, Any]:
@@ -141,8 +154,9 @@ def child_main(argv: Sequence[str]) -> int:
     elif args.row == "libcosim":
         data = _libcosim_row(args.scenario, args.overrides, args.out)
     elif args.row in NO_RECORDING:
-        data = _run_row(args.row.removesuffix("-no-recording"), args.scenario, args.overrides,
-                        args.out, record=False)
+        data = _run_row(
+            args.row.removesuffix("-no-recording"), args.scenario, args.overrides, args.out, record=False
+        )
     else:
         data = _run_row(args.row, args.scenario, args.overrides, args.out, record=True)
     data["peak_rss_mb"] = peak_rss_mb()
@@ -151,6 +165,7 @@ def child_main(argv: Sequence[str]) -> int:
 
 
 # ---------------------------------------------------------------- floors measured in-process
+
 
 def zenoh_rtt_us(n: int = 2000) -> float:
     """Median pub/sub ping-pong with the protocol's payload sizes between two processes."""
@@ -177,7 +192,7 @@ def fmu_step_us(substeps: int, step_s: float, n: int = 2000) -> float:
             fmu.do_step(k * step_s, step_s)
             fmu.outputs()
             times.append(time.perf_counter_ns() - t0)
-    return float(np.median(times[n // 10:]) / 1e3)
+    return float(np.median(times[n // 10 :]) / 1e3)
 
 
 def busy_and_steal_s() -> tuple[float, float] | None:
@@ -195,8 +210,7 @@ def busy_and_steal_s() -> tuple[float, float] | None:
     return busy, steal
 
 
-def steal_fraction(before: tuple[float, float] | None,
-                   after: tuple[float, float] | None) -> float | None:
+def steal_fraction(before: tuple[float, float] | None, after: tuple[float, float] | None) -> float | None:
     """Of the CPU time wanted between two `busy_and_steal_s` readings, the share the hypervisor
     gave to others: 0 on a machine of one's own; on a shared VM the part of "how fast" that is
     not ours to change (a 2-vCPU run that keeps both CPUs busy gets 1 − this of them)."""
@@ -224,6 +238,7 @@ def recorded_fmu_step_us(path: Path) -> float:
 
 # ---------------------------------------------------------------- the table
 
+
 def _child(row: str, scenario: str, overrides: Sequence[str], out: Path) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "orchestrator.bench", row, "--scenario", scenario, "--out", str(out)]
     for o in overrides:
@@ -235,16 +250,24 @@ def _child(row: str, scenario: str, overrides: Sequence[str], out: Path) -> dict
     raise RuntimeError(f"bench row {row} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
 
 
-def run_bench(scenario: str = "default", overrides: Sequence[str] = (), rows: Sequence[str] = ROWS,
-              progress: bool = False) -> dict[str, Any]:
+def run_bench(
+    scenario: str = "default",
+    overrides: Sequence[str] = (),
+    rows: Sequence[str] = ROWS,
+    progress: bool = False,
+) -> dict[str, Any]:
     from orchestrator.compare import relative_errors, trace_from_recording
     from orchestrator.scenario import load_scenario
 
     resolved = load_scenario(scenario, overrides)
-    out: dict[str, Any] = {"scenario": resolved.name, "overrides": list(overrides),
-                           "communication_step_s": resolved.run["communication_step_s"],
-                           "substeps": resolved.run["substeps"], "steps": resolved.n_steps,
-                           "rows": []}
+    out: dict[str, Any] = {
+        "scenario": resolved.name,
+        "overrides": list(overrides),
+        "communication_step_s": resolved.run["communication_step_s"],
+        "substeps": resolved.run["substeps"],
+        "steps": resolved.n_steps,
+        "rows": [],
+    }
     with tempfile.TemporaryDirectory(prefix="railcosim-bench-") as tmp:
         recordings: dict[str, Path] = {}
         for row in rows:
@@ -259,43 +282,60 @@ def run_bench(scenario: str = "default", overrides: Sequence[str] = (), rows: Se
             # One pair of runs differs by ±30 % on this machine from scheduling alone, so the
             # overhead is the ratio of medians over OVERHEAD_PAIRS alternating pairs.
             if progress:
-                print(f"bench: zenoh-two-process with and without recording, {OVERHEAD_PAIRS} pairs …",
-                      file=sys.stderr, flush=True)
+                print(
+                    f"bench: zenoh-two-process with and without recording, {OVERHEAD_PAIRS} pairs …",
+                    file=sys.stderr,
+                    flush=True,
+                )
             two_process = next(r for r in out["rows"] if r["name"] == "zenoh-two-process")
             cpu_before = busy_and_steal_s()
             with_rec, bare = [dict(two_process)], []  # a copy: the row becomes the median run below
             for k in range(OVERHEAD_PAIRS):
-                bare.append(_child("zenoh-two-process-no-recording", scenario, overrides,
-                                   Path(tmp) / "norec.mcap"))
+                bare.append(
+                    _child("zenoh-two-process-no-recording", scenario, overrides, Path(tmp) / "norec.mcap")
+                )
                 if k + 1 < OVERHEAD_PAIRS:
-                    with_rec.append(_child("zenoh-two-process", scenario, overrides,
-                                           Path(tmp) / "rec.mcap"))
+                    with_rec.append(_child("zenoh-two-process", scenario, overrides, Path(tmp) / "rec.mcap"))
             out["cpu_steal_fraction"] = steal_fraction(cpu_before, busy_and_steal_s())
             median_with, median_bare = _median_run(with_rec), _median_run(bare)
             # the row (and the exchange target) is the median of its OVERHEAD_PAIRS recorded runs,
             # not the first alone: one run differs from the next by up to ±30 % on this machine
-            two_process.update({k: median_with[k] for k in ("wall_s", "us_per_exchange", "peak_rss_mb")},
-                               runs=len(with_rec))
-            out["recording_overhead"] = (statistics.median(r["wall_s"] for r in with_rec)
-                                         / statistics.median(r["wall_s"] for r in bare) - 1.0)
-            out["recording_overhead_loop"] = (statistics.median(r["us_per_exchange"] for r in with_rec)
-                                              / statistics.median(r["us_per_exchange"] for r in bare) - 1.0)
+            two_process.update(
+                {k: median_with[k] for k in ("wall_s", "us_per_exchange", "peak_rss_mb")}, runs=len(with_rec)
+            )
+            out["recording_overhead"] = (
+                statistics.median(r["wall_s"] for r in with_rec)
+                / statistics.median(r["wall_s"] for r in bare)
+                - 1.0
+            )
+            out["recording_overhead_loop"] = (
+                statistics.median(r["us_per_exchange"] for r in with_rec)
+                / statistics.median(r["us_per_exchange"] for r in bare)
+                - 1.0
+            )
             out["zenoh_two_process_without_recording"] = median_bare
-            out["recording_overhead_walls"] = {"with": [r["wall_s"] for r in with_rec],
-                                               "without": [r["wall_s"] for r in bare]}
+            out["recording_overhead_walls"] = {
+                "with": [r["wall_s"] for r in with_rec],
+                "without": [r["wall_s"] for r in bare],
+            }
         if "in-process" in rows:
             # the CPU recording costs: the stepping thread's CPU time, from the loop's start to
             # the file's end, with and without recording, in-process (nothing else runs there)
             if progress:
-                print(f"bench: in-process with and without recording, {OVERHEAD_PAIRS} pairs …",
-                      file=sys.stderr, flush=True)
+                print(
+                    f"bench: in-process with and without recording, {OVERHEAD_PAIRS} pairs …",
+                    file=sys.stderr,
+                    flush=True,
+                )
             cpu_with, cpu_without = [], []
             for _ in range(OVERHEAD_PAIRS):
-                cpu_without.append(_child("in-process-no-recording", scenario, overrides,
-                                          Path(tmp) / "norec.mcap")["cpu_s"])
+                cpu_without.append(
+                    _child("in-process-no-recording", scenario, overrides, Path(tmp) / "norec.mcap")["cpu_s"]
+                )
                 cpu_with.append(_child("in-process", scenario, overrides, Path(tmp) / "rec.mcap")["cpu_s"])
-            out["recording_cpu_us_per_step"] = ((statistics.median(cpu_with) - statistics.median(cpu_without))
-                                                / (resolved.n_steps + 1) * 1e6)
+            out["recording_cpu_us_per_step"] = (
+                (statistics.median(cpu_with) - statistics.median(cpu_without)) / (resolved.n_steps + 1) * 1e6
+            )
             out["recording_cpu_s"] = {"with": cpu_with, "without": cpu_without}
         if "zenoh-two-process" in recordings:
             out["orchestrator_fmu_step_us"] = recorded_fmu_step_us(recordings["zenoh-two-process"])
@@ -311,11 +351,13 @@ def run_bench(scenario: str = "default", overrides: Sequence[str] = (), rows: Se
         if "libcosim" in recordings and "in-process" in recordings:
             ours = trace_from_recording(recordings["in-process"])
             theirs = trace_from_recording(recordings["libcosim"])
-            same = (ours.displacement.shape == theirs.displacement.shape)
-            out["libcosim_equals_ours"] = bool(same and np.array_equal(ours.displacement,
-                                                                      theirs.displacement))
+            same = ours.displacement.shape == theirs.displacement.shape
+            out["libcosim_equals_ours"] = bool(
+                same and np.array_equal(ours.displacement, theirs.displacement)
+            )
             out["libcosim_max_abs_difference"] = (
-                float(np.abs(ours.displacement - theirs.displacement).max()) if same else None)
+                float(np.abs(ours.displacement - theirs.displacement).max()) if same else None
+            )
     for row in out["rows"]:
         row.setdefault("max_rel_error", None)
         row["rtf"] = row["sim_s"] / row["wall_s"]
@@ -333,73 +375,128 @@ def targets(b: dict[str, Any]) -> list[dict[str, Any]]:
     checks = []
     if "zenoh-two-process" in rows:
         d = rows["zenoh-two-process"]
-        checks.append({"target": "zenoh-two-process real-time factor >= 10", "value": d["rtf"],
-                       "met": d["rtf"] >= 10})
+        checks.append(
+            {"target": "zenoh-two-process real-time factor >= 10", "value": d["rtf"], "met": d["rtf"] >= 10}
+        )
         if d.get("max_rel_error") is not None:
-            checks.append({"target": "zenoh-two-process max error <= 1 %",
-                           "value": d["max_rel_error"], "met": d["max_rel_error"] <= 0.01})
+            checks.append(
+                {
+                    "target": "zenoh-two-process max error <= 1 %",
+                    "value": d["max_rel_error"],
+                    "met": d["max_rel_error"] <= 0.01,
+                }
+            )
         allowed = 1.5 * (b["zenoh_rtt_us"] + b["fmu_step_us"])
-        checks.append({"target": "exchange over Zenoh <= 1.5 x (bare RTT + bare FMU step)",
-                       "value": d["us_per_exchange"], "limit": allowed,
-                       "met": d["us_per_exchange"] <= allowed})
-        checks.append({"target": "peak memory of a run < 300 MB", "value": d["peak_rss_mb"],
-                       "met": d["peak_rss_mb"] < 300})
+        checks.append(
+            {
+                "target": "exchange over Zenoh <= 1.5 x (bare RTT + bare FMU step)",
+                "value": d["us_per_exchange"],
+                "limit": allowed,
+                "met": d["us_per_exchange"] <= allowed,
+            }
+        )
+        checks.append(
+            {
+                "target": "peak memory of a run < 300 MB",
+                "value": d["peak_rss_mb"],
+                "met": d["peak_rss_mb"] < 300,
+            }
+        )
     if "orchestrator_fmu_step_us" in b:
-        checks.append({"target": "orchestrator's FMU step <= 2 x the raw-call floor",
-                       "value": b["orchestrator_fmu_step_us"], "limit": 2.0 * b["fmu_step_us"],
-                       "met": b["orchestrator_fmu_step_us"] <= 2.0 * b["fmu_step_us"]})
+        checks.append(
+            {
+                "target": "orchestrator's FMU step <= 2 x the raw-call floor",
+                "value": b["orchestrator_fmu_step_us"],
+                "limit": 2.0 * b["fmu_step_us"],
+                "met": b["orchestrator_fmu_step_us"] <= 2.0 * b["fmu_step_us"],
+            }
+        )
     if "recording_cpu_us_per_step" in b:
-        checks.append({"target": "recording CPU <= 40 µs per step", "value": b["recording_cpu_us_per_step"],
-                       "met": b["recording_cpu_us_per_step"] <= 40.0})
+        checks.append(
+            {
+                "target": "recording CPU <= 40 µs per step",
+                "value": b["recording_cpu_us_per_step"],
+                "met": b["recording_cpu_us_per_step"] <= 40.0,
+            }
+        )
     if "recording_overhead" in b:
-        checks.append({"target": "recording adds <= 10 % to the two-process wall time",
-                       "value": b["recording_overhead"], "met": b["recording_overhead"] <= 0.10})
+        checks.append(
+            {
+                "target": "recording adds <= 10 % to the two-process wall time",
+                "value": b["recording_overhead"],
+                "met": b["recording_overhead"] <= 0.10,
+            }
+        )
     return checks
 
 
 def format_table(b: dict[str, Any]) -> str:
-    lines = [f"railcosim bench: scenario {b['scenario']} ({b['steps']} steps of "
-             f"{b['communication_step_s'] * 1e3:g} ms, {b['substeps']} FMU substeps), full recording",
-             "", f"{'row':<20} {'wall s':>8} {'RTF':>7} {'µs/exchange':>12} {'max rel err':>12} "
-             f"{'peak MB':>8}"]
+    lines = [
+        f"railcosim bench: scenario {b['scenario']} ({b['steps']} steps of "
+        f"{b['communication_step_s'] * 1e3:g} ms, {b['substeps']} FMU substeps), full recording",
+        "",
+        f"{'row':<20} {'wall s':>8} {'RTF':>7} {'µs/exchange':>12} {'max rel err':>12} {'peak MB':>8}",
+    ]
     for r in b["rows"]:
         err = "-" if r["max_rel_error"] is None else f"{r['max_rel_error']:.2e}"
-        lines.append(f"{r['name']:<20} {r['wall_s']:8.2f} {r['rtf']:7.1f} {r['us_per_exchange']:12.0f} "
-                     f"{err:>12} {r['peak_rss_mb']:8.0f}")
+        lines.append(
+            f"{r['name']:<20} {r['wall_s']:8.2f} {r['rtf']:7.1f} {r['us_per_exchange']:12.0f} "
+            f"{err:>12} {r['peak_rss_mb']:8.0f}"
+        )
     lines += [f"{r['name']}: the median of {r['runs']} runs" for r in b["rows"] if "runs" in r]
-    lines += ["", f"bare Zenoh round trip (pub/sub, two processes): {b['zenoh_rtt_us']:.0f} µs",
-              f"bare FMU step (raw calls: inputs, doStep, outputs): {b['fmu_step_us']:.0f} µs"]
+    lines += [
+        "",
+        f"bare Zenoh round trip (pub/sub, two processes): {b['zenoh_rtt_us']:.0f} µs",
+        f"bare FMU step (raw calls: inputs, doStep, outputs): {b['fmu_step_us']:.0f} µs",
+    ]
     if "orchestrator_fmu_step_us" in b:
-        lines.append("the orchestrator's FMU step in the two-process run (median of /cosim/step "
-                     f"fmu_step_us): {b['orchestrator_fmu_step_us']:.0f} µs")
+        lines.append(
+            "the orchestrator's FMU step in the two-process run (median of /cosim/step "
+            f"fmu_step_us): {b['orchestrator_fmu_step_us']:.0f} µs"
+        )
     if "recording_overhead" in b:
-        lines.append(f"recording overhead (zenoh-two-process with vs without, medians of {OVERHEAD_PAIRS} "
-                     f"runs each): {100 * b['recording_overhead']:.0f} % of the wall time, "
-                     f"{100 * b['recording_overhead_loop']:.0f} % of the stepping loop")
+        lines.append(
+            f"recording overhead (zenoh-two-process with vs without, medians of {OVERHEAD_PAIRS} "
+            f"runs each): {100 * b['recording_overhead']:.0f} % of the wall time, "
+            f"{100 * b['recording_overhead_loop']:.0f} % of the stepping loop"
+        )
     if "recording_cpu_us_per_step" in b:
-        lines.append(f"recording CPU (in-process, the stepping thread with vs without, medians of "
-                     f"{OVERHEAD_PAIRS} runs each): {b['recording_cpu_us_per_step']:.1f} µs per step")
+        lines.append(
+            f"recording CPU (in-process, the stepping thread with vs without, medians of "
+            f"{OVERHEAD_PAIRS} runs each): {b['recording_cpu_us_per_step']:.1f} µs per step"
+        )
     if b.get("cpu_steal_fraction") is not None:
-        lines.append(f"CPU time stolen by the hypervisor while those runs wanted the CPUs: "
-                     f"{100 * b['cpu_steal_fraction']:.0f} % (0 on a machine of one's own; the "
-                     "exchange and recording targets assume CPUs the run gets)")
+        lines.append(
+            f"CPU time stolen by the hypervisor while those runs wanted the CPUs: "
+            f"{100 * b['cpu_steal_fraction']:.0f} % (0 on a machine of one's own; the "
+            "exchange and recording targets assume CPUs the run gets)"
+        )
     if "libcosim_equals_ours" in b:
-        lines.append("libcosim trajectory equals ours bit for bit: "
-                     + ("yes" if b["libcosim_equals_ours"] else
-                        f"no, max |difference| {b['libcosim_max_abs_difference']:.3g} m: libcosim "
-                        "passes each doStep the difference of two double time points (0.010 − "
-                        "0.009 = 0.0010000000000000009 s) where we pass the exact step (with its "
-                        "step sizes the Python step, since replaced by the compiled one, gave "
-                        "libcosim's trajectory bit for bit: docs/coupling.md)"))
+        lines.append(
+            "libcosim trajectory equals ours bit for bit: "
+            + (
+                "yes"
+                if b["libcosim_equals_ours"]
+                else f"no, max |difference| {b['libcosim_max_abs_difference']:.3g} m: libcosim "
+                "passes each doStep the difference of two double time points (0.010 − "
+                "0.009 = 0.0010000000000000009 s) where we pass the exact step (with its "
+                "step sizes the Python step, since replaced by the compiled one, gave "
+                "libcosim's trajectory bit for bit: docs/coupling.md)"
+            )
+        )
     lines += ["", "targets:"]
     for t in b["targets"]:
-        lines.append(f"  [{'met' if t['met'] else 'MISSED'}] {t['target']}: {t['value']:.4g}"
-                     + (f" (limit {t['limit']:.4g})" if "limit" in t else ""))
+        lines.append(
+            f"  [{'met' if t['met'] else 'MISSED'}] {t['target']}: {t['value']:.4g}"
+            + (f" (limit {t['limit']:.4g})" if "limit" in t else "")
+        )
     steal = b.get("cpu_steal_fraction")
     if steal is not None and steal >= NOISY_STEAL:
-        lines.append(f"note: with {100 * steal:.0f} % of the CPU time stolen, the exchange and "
-                     "recording verdicts measure the host more than railcosim (docs/performance.md): "
-                     "rerun on a quiet machine")
+        lines.append(
+            f"note: with {100 * steal:.0f} % of the CPU time stolen, the exchange and "
+            "recording verdicts measure the host more than railcosim (docs/performance.md): "
+            "rerun on a quiet machine"
+        )
     return "\n".join(lines)
 
 

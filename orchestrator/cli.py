@@ -52,153 +52,240 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="railcosim",
         description="Co-simulation of railway vehicle dynamics: a 25-DOF vehicle FMU, a Zenoh "
-                    "track/contact service and a Newmark-coupled orchestrator.",
-        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+        "track/contact service and a Newmark-coupled orchestrator.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"railcosim {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("build-fmu", help="build the vehicle FMU from its C sources",
-                       description="Build the vehicle FMU (a source FMU with a binary for this "
-                                   "platform, compiled with all warnings as errors). Builds are "
-                                   "cached by source hash under ~/.cache/railcosim "
-                                   "(RAILCOSIM_CACHE overrides).")
+    p = sub.add_parser(
+        "build-fmu",
+        help="build the vehicle FMU from its C sources",
+        description="Build the vehicle FMU (a source FMU with a binary for this "
+        "platform, compiled with all warnings as errors). Builds are "
+        "cached by source hash under ~/.cache/railcosim "
+        "(RAILCOSIM_CACHE overrides).",
+    )
     p.add_argument("--fmi", type=int, choices=(3, 2), default=3, help="FMI version (default 3)")
     p.add_argument("--out", type=Path, help="also copy the FMU to this path")
     p.add_argument("--force", action="store_true", help="rebuild even if a cached build exists")
     p.set_defaults(func=_cmd_build_fmu)
 
-    p = sub.add_parser("modal", help="modal analysis: the paper's Tables 3 and 4",
-                       description="Modal analysis of the vehicle from the M, C, K matrices the "
-                                   "FMU assembles: natural and damped frequencies, periods, "
-                                   "damping ratios and dominant DOFs (Table 3); critical speeds "
-                                   "and amplification factors (Table 4).")
+    p = sub.add_parser(
+        "modal",
+        help="modal analysis: the paper's Tables 3 and 4",
+        description="Modal analysis of the vehicle from the M, C, K matrices the "
+        "FMU assembles: natural and damped frequencies, periods, "
+        "damping ratios and dominant DOFs (Table 3); critical speeds "
+        "and amplification factors (Table 4).",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
-    p.add_argument("--on-track", action="store_true",
-                   help="also hold the wheelsets by the Hertz contact stiffness linearised at the "
-                        "static wheel load, and show how the frequencies move")
-    p.add_argument("--param", action="append", type=_parse_param, default=[],
-                   metavar="NAME=VALUE", help="set an FMU parameter first (repeatable), e.g. "
-                                              "--param primary.k=2e6")
-    p.add_argument("--wavelength", action="append", type=_positive_float, default=[],
-                   metavar="M", help="irregularity wavelength in m for the critical speeds "
-                                     "(repeatable; default 1 2 2.5 3 7.5 10 18.234)")
+    p.add_argument(
+        "--on-track",
+        action="store_true",
+        help="also hold the wheelsets by the Hertz contact stiffness linearised at the "
+        "static wheel load, and show how the frequencies move",
+    )
+    p.add_argument(
+        "--param",
+        action="append",
+        type=_parse_param,
+        default=[],
+        metavar="NAME=VALUE",
+        help="set an FMU parameter first (repeatable), e.g. --param primary.k=2e6",
+    )
+    p.add_argument(
+        "--wavelength",
+        action="append",
+        type=_positive_float,
+        default=[],
+        metavar="M",
+        help="irregularity wavelength in m for the critical speeds "
+        "(repeatable; default 1 2 2.5 3 7.5 10 18.234)",
+    )
     p.set_defaults(func=_cmd_modal)
 
-    p = sub.add_parser("run", help="one co-simulation of a scenario, recorded to MCAP",
-                       description="Run one scenario: the vehicle FMU (FMPy) against the track "
-                                   "service (in-process over Zenoh unless --connect), from static "
-                                   "equilibrium, every signal recorded to MCAP. Packaged "
-                                   "scenarios: " + ", ".join(_packaged()) + ".",
-                       epilog="examples:\n  railcosim run mode2-bounce\n"
-                              "  railcosim run default --set run.speed_kmh=80 --set "
-                              "run.coupling=explicit\n  railcosim run my.toml --out r.mcap --force\n"
-                              "  railcosim run default --connect tcp/10.0.0.2:7447",
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scenario", nargs="?", default=None,
-                   help="packaged scenario name or TOML file (default: the default scenario)")
+    p = sub.add_parser(
+        "run",
+        help="one co-simulation of a scenario, recorded to MCAP",
+        description="Run one scenario: the vehicle FMU (FMPy) against the track "
+        "service (in-process over Zenoh unless --connect), from static "
+        "equilibrium, every signal recorded to MCAP. Packaged "
+        "scenarios: " + ", ".join(_packaged()) + ".",
+        epilog="examples:\n  railcosim run mode2-bounce\n"
+        "  railcosim run default --set run.speed_kmh=80 --set "
+        "run.coupling=explicit\n  railcosim run my.toml --out r.mcap --force\n"
+        "  railcosim run default --connect tcp/10.0.0.2:7447",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        default=None,
+        help="packaged scenario name or TOML file (default: the default scenario)",
+    )
     p.add_argument("--out", type=Path, help="recording file (.mcap); default recordings/<name>.mcap")
     p.add_argument("--force", action="store_true", help="overwrite an existing recording")
-    p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
-                   help="override a scenario value, VALUE parsed as TOML (repeatable), e.g. "
-                        "--set run.speed_kmh=30 --set 'vehicle.parameters.\"carbody.m\"=50000'")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="use a running track service reachable at this Zenoh endpoint")
-    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                   help="Zenoh JSON5 configuration file for the orchestrator's session")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        dest="overrides",
+        metavar="KEY=VALUE",
+        help="override a scenario value, VALUE parsed as TOML (repeatable), e.g. "
+        "--set run.speed_kmh=30 --set 'vehicle.parameters.\"carbody.m\"=50000'",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="use a running track service reachable at this Zenoh endpoint",
+    )
+    p.add_argument(
+        "--zenoh-config",
+        type=Path,
+        metavar="FILE",
+        help="Zenoh JSON5 configuration file for the orchestrator's session",
+    )
     p.add_argument("--run-id", help="Zenoh run id (default: scenario name plus a random suffix)")
     p.add_argument("--no-record", action="store_true", help="run without writing a recording")
-    p.add_argument("--quiet", action="store_true",
-                   help="no progress on stderr (a bar on a terminal, else a line every 5 s)")
-    p.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="PORT",
-                   help="also serve the run to Foxglove while it records (WebSocket, "
-                        "ws://127.0.0.1:PORT, default port 8765; Open connection → Foxglove "
-                        "WebSocket in the app)")
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress on stderr (a bar on a terminal, else a line every 5 s)",
+    )
+    p.add_argument(
+        "--live",
+        nargs="?",
+        type=int,
+        const=8765,
+        default=None,
+        metavar="PORT",
+        help="also serve the run to Foxglove while it records (WebSocket, "
+        "ws://127.0.0.1:PORT, default port 8765; Open connection → Foxglove "
+        "WebSocket in the app)",
+    )
     p.set_defaults(func=_cmd_run)
 
-    p = sub.add_parser("sweep", help="a grid of scenario variations on Dask, one recording each",
-                       description="Run every case of a sweep file (a scenario, fixed overrides "
-                                   "in [set], and a [grid] of scenario keys with lists of values "
-                                   "whose product is the cases) on Dask distributed: a local "
-                                   "cluster of single-threaded worker processes, or the cluster "
-                                   "of --scheduler. Each case is one `railcosim run` in a worker, "
-                                   "recorded to DIR/<case>.mcap. DIR/results.csv gets one row per "
-                                   "case as it finishes (status, error, the grid values, the "
-                                   "steady amplitude and the peak of every DOF, the ride and "
-                                   "safety indices); then amplitude-against-speed plots with the "
-                                   "free and on-track critical speeds, and resonances.csv. A "
-                                   "sweep run again skips the cases it completed. The whole file "
-                                   "is checked before anything runs. Packaged sweeps: "
-                                   + ", ".join(_packaged_sweeps()) + " (docs/sweeps.md).",
-                       epilog="sweep file:\n"
-                              '  scenario = "mode2-bounce"        # packaged name or file\n'
-                              '  transport = "direct"             # or "zenoh"\n'
-                              "  [set]\n"
-                              '  "run.track_length_m" = 200\n'
-                              "  [grid]\n"
-                              '  "track.vertical.wavelength_m" = [7.5, 10.0]\n'
-                              '  "run.speed_kmh" = [30, 40, 50, 60]\n\n'
-                              "examples:\n  railcosim sweep paper-speeds\n"
-                              "  railcosim sweep my-sweep.toml --out results/my --workers 4\n"
-                              "  railcosim sweep my-sweep.toml --scheduler tcp://10.0.0.2:8786",
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "sweep",
+        help="a grid of scenario variations on Dask, one recording each",
+        description="Run every case of a sweep file (a scenario, fixed overrides "
+        "in [set], and a [grid] of scenario keys with lists of values "
+        "whose product is the cases) on Dask distributed: a local "
+        "cluster of single-threaded worker processes, or the cluster "
+        "of --scheduler. Each case is one `railcosim run` in a worker, "
+        "recorded to DIR/<case>.mcap. DIR/results.csv gets one row per "
+        "case as it finishes (status, error, the grid values, the "
+        "steady amplitude and the peak of every DOF, the ride and "
+        "safety indices); then amplitude-against-speed plots with the "
+        "free and on-track critical speeds, and resonances.csv. A "
+        "sweep run again skips the cases it completed. The whole file "
+        "is checked before anything runs. Packaged sweeps: "
+        + ", ".join(_packaged_sweeps())
+        + " (docs/sweeps.md).",
+        epilog="sweep file:\n"
+        '  scenario = "mode2-bounce"        # packaged name or file\n'
+        '  transport = "direct"             # or "zenoh"\n'
+        "  [set]\n"
+        '  "run.track_length_m" = 200\n'
+        "  [grid]\n"
+        '  "track.vertical.wavelength_m" = [7.5, 10.0]\n'
+        '  "run.speed_kmh" = [30, 40, 50, 60]\n\n'
+        "examples:\n  railcosim sweep paper-speeds\n"
+        "  railcosim sweep my-sweep.toml --out results/my --workers 4\n"
+        "  railcosim sweep my-sweep.toml --scheduler tcp://10.0.0.2:8786",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("sweep", help="packaged sweep name or sweep TOML file")
-    p.add_argument("--out", type=Path, metavar="DIR",
-                   help="folder for the recordings, results.csv and plots (default "
-                        "recordings/sweep-<name>/); with --scheduler every worker must see it at "
-                        "the same path")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="Dask scheduler of a running cluster, e.g. tcp://10.0.0.2:8786 (default: "
-                        "a local cluster on this machine)")
-    p.add_argument("--workers", type=int, metavar="N",
-                   help="worker processes of the local cluster (default: one per available core)")
-    p.add_argument("--force", action="store_true",
-                   help="run every case again, even those a previous run completed")
+    p.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="folder for the recordings, results.csv and plots (default "
+        "recordings/sweep-<name>/); with --scheduler every worker must see it at "
+        "the same path",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="Dask scheduler of a running cluster, e.g. tcp://10.0.0.2:8786 (default: "
+        "a local cluster on this machine)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="worker processes of the local cluster (default: one per available core)",
+    )
+    p.add_argument(
+        "--force", action="store_true", help="run every case again, even those a previous run completed"
+    )
     p.add_argument("--no-plots", action="store_true", help="write no plots")
     p.set_defaults(func=_cmd_sweep)
 
-    p = sub.add_parser("bench", help="the benchmark table: monolithic, in-process, over Zenoh, …",
-                       description="One table, one run, this machine: the scenario with full "
-                                   "recording as (a) the monolithic reference, (b) in-process "
-                                   "co-simulation, (c) over Zenoh in one process, (d) over Zenoh "
-                                   "with the track service in another process; FMPy's simulate_fmu "
-                                   "and libcosim (extra 'bench') on the same steps; the bare Zenoh "
-                                   "round trip and FMU step; and the performance targets met or "
-                                   "missed. Takes about a minute (longer on a busy machine).")
+    p = sub.add_parser(
+        "bench",
+        help="the benchmark table: monolithic, in-process, over Zenoh, …",
+        description="One table, one run, this machine: the scenario with full "
+        "recording as (a) the monolithic reference, (b) in-process "
+        "co-simulation, (c) over Zenoh in one process, (d) over Zenoh "
+        "with the track service in another process; FMPy's simulate_fmu "
+        "and libcosim (extra 'bench') on the same steps; the bare Zenoh "
+        "round trip and FMU step; and the performance targets met or "
+        "missed. Takes about a minute (longer on a busy machine).",
+    )
     p.add_argument("--json", action="store_true", help="print the JSON object instead of the table")
     p.add_argument("--scenario", default="default", help="scenario name or file (default: default)")
-    p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
-                   help="override a scenario value (repeatable), e.g. --set run.track_length_m=50")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        dest="overrides",
+        metavar="KEY=VALUE",
+        help="override a scenario value (repeatable), e.g. --set run.track_length_m=50",
+    )
     p.add_argument("--rows", help="comma-separated subset of rows (default: all)")
     p.set_defaults(func=_cmd_bench)
 
-    p = sub.add_parser("recover", help="make a killed run's .part file a complete recording",
-                       description="Salvage a recording whose run was killed (the FILE.mcap.part it "
-                                   "left): every step up to its last flush (every 1 s of simulated "
-                                   "time) is kept, with all its topics and the metadata, in a new "
-                                   "indexed MCAP file.")
+    p = sub.add_parser(
+        "recover",
+        help="make a killed run's .part file a complete recording",
+        description="Salvage a recording whose run was killed (the FILE.mcap.part it "
+        "left): every step up to its last flush (every 1 s of simulated "
+        "time) is kept, with all its topics and the metadata, in a new "
+        "indexed MCAP file.",
+    )
     p.add_argument("part", type=Path, metavar="FILE.mcap.part", help="the file the run left")
     p.add_argument("--out", type=Path, help="the recording to write (default: FILE.mcap)")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.set_defaults(func=_cmd_recover)
 
-    p = sub.add_parser("router", help="a Zenoh router for multi-host runs (no zenohd needed)",
-                       description="Host a Zenoh router in this process: track services and runs "
-                                   "on other hosts connect to it (--connect tcp/HOST:7447) and it "
-                                   "routes railcosim/<run_id>/... between them. Ctrl-C stops it.",
-                       epilog="example:\n  railcosim router --listen tcp/0.0.0.0:7447\n"
-                              "  (host A) railcosim track-service --connect tcp/ROUTER:7447\n"
-                              "  (host B) railcosim run default --connect tcp/ROUTER:7447",
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "router",
+        help="a Zenoh router for multi-host runs (no zenohd needed)",
+        description="Host a Zenoh router in this process: track services and runs "
+        "on other hosts connect to it (--connect tcp/HOST:7447) and it "
+        "routes railcosim/<run_id>/... between them. Ctrl-C stops it.",
+        epilog="example:\n  railcosim router --listen tcp/0.0.0.0:7447\n"
+        "  (host A) railcosim track-service --connect tcp/ROUTER:7447\n"
+        "  (host B) railcosim run default --connect tcp/ROUTER:7447",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     from orchestrator.router import add_arguments as add_router_arguments
 
     add_router_arguments(p)
     p.set_defaults(func=_cmd_router)
 
-    p = sub.add_parser("track-service", help="serve track irregularities and contact over Zenoh",
-                       description="Serve the track irregularities and wheel-rail contact of one "
-                                   "or many runs over Eclipse Zenoh (peer mode, multicast "
-                                   "scouting off, loopback by default). Ctrl-C stops it.")
+    p = sub.add_parser(
+        "track-service",
+        help="serve track irregularities and contact over Zenoh",
+        description="Serve the track irregularities and wheel-rail contact of one "
+        "or many runs over Eclipse Zenoh (peer mode, multicast "
+        "scouting off, loopback by default). Ctrl-C stops it.",
+    )
     from track_service.cli import add_arguments
 
     add_arguments(p)
@@ -229,10 +316,18 @@ def _packaged() -> list[str]:
 def _cmd_run(args: argparse.Namespace) -> int:
     from orchestrator.run import RunOptions, execute, format_summary
 
-    options = RunOptions(scenario=args.scenario, overrides=args.overrides, out=args.out,
-                         force=args.force, connect=args.connect, zenoh_config=args.zenoh_config,
-                         run_id=args.run_id, progress=not args.quiet,
-                         record=False if args.no_record else None, live_port=args.live)
+    options = RunOptions(
+        scenario=args.scenario,
+        overrides=args.overrides,
+        out=args.out,
+        force=args.force,
+        connect=args.connect,
+        zenoh_config=args.zenoh_config,
+        run_id=args.run_id,
+        progress=not args.quiet,
+        record=False if args.no_record else None,
+        live_port=args.live,
+    )
     result = execute(options)
     print(format_summary(result))
     return 0 if result.ok else 1
@@ -247,9 +342,16 @@ def _packaged_sweeps() -> list[str]:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from orchestrator.sweep import SweepOptions, format_report, run_sweep
 
-    report = run_sweep(SweepOptions(sweep=args.sweep, out=args.out, scheduler=args.scheduler,
-                                    workers=args.workers, force=args.force,
-                                    plots=not args.no_plots))
+    report = run_sweep(
+        SweepOptions(
+            sweep=args.sweep,
+            out=args.out,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            force=args.force,
+            plots=not args.no_plots,
+        )
+    )
     print(format_report(report))
     return 0 if report.ok else 1
 
@@ -268,8 +370,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             import libcosimpy  # noqa: F401
         except ImportError:
             rows = tuple(r for r in rows if r != "libcosim")
-            print("bench: libcosimpy is not installed (pip install 'railcosim[bench]'); "
-                  "skipping the libcosim row", file=sys.stderr)
+            print(
+                "bench: libcosimpy is not installed (pip install 'railcosim[bench]'); "
+                "skipping the libcosim row",
+                file=sys.stderr,
+            )
     result = run_bench(args.scenario, args.overrides, rows, progress=not args.json)
     print(json.dumps(result, indent=2) if args.json else format_table(result))
     return 0

@@ -20,11 +20,18 @@ from vehicle_fmu import variables as v
 
 # the signals the coupling is judged on: name -> DOF indices (normal forces handled apart)
 SIGNALS: dict[str, tuple[int, ...]] = {
-    "carbody.z": (0,), "carbody.pitch": (2,), "carbody.roll": (1,),
+    "carbody.z": (0,),
+    "carbody.pitch": (2,),
+    "carbody.roll": (1,),
     "wheelset.y": (10, 14, 18, 22),
 }
-MIN_AMPLITUDE = {"carbody.z": 1e-7, "carbody.pitch": 1e-8, "carbody.roll": 1e-8,
-                 "wheelset.y": 1e-7, "normal_force": 1.0}
+MIN_AMPLITUDE = {
+    "carbody.z": 1e-7,
+    "carbody.pitch": 1e-8,
+    "carbody.roll": 1e-8,
+    "wheelset.y": 1e-7,
+    "normal_force": 1.0,
+}
 
 
 @dataclass
@@ -49,17 +56,21 @@ class TraceObserver:
         self.normal_force_N.append(np.array(record.contact.normal_force_N))
 
     def trace(self, status: str) -> Trace:
-        return Trace(np.array(self.time_ns, dtype=np.int64),
-                     np.array(self.displacement).reshape(-1, v.N_DOF),
-                     np.array(self.normal_force_N).reshape(-1, 4, 2), status)
+        return Trace(
+            np.array(self.time_ns, dtype=np.int64),
+            np.array(self.displacement).reshape(-1, v.N_DOF),
+            np.array(self.normal_force_N).reshape(-1, 4, 2),
+            status,
+        )
 
 
 def simulate(scenario: Scenario) -> Trace:
     """The scenario's run with its own coupling, the track model called directly, unrecorded:
     `railcosim run` itself, watched by a TraceObserver."""
     observer = TraceObserver()
-    result = execute(RunOptions(scenario, record=False, transport="direct", progress=False,
-                                observers=[observer]))
+    result = execute(
+        RunOptions(scenario, record=False, transport="direct", progress=False, observers=[observer])
+    )
     return observer.trace("completed" if result.ok else "diverged")
 
 
@@ -96,8 +107,11 @@ def relative_errors(trace: Trace, reference: Trace) -> dict[str, float]:
     """Per signal, max |x − x_ref| / response amplitude of x_ref; inf if the trace diverged."""
     common, i, j = np.intersect1d(trace.time_ns, reference.time_ns, return_indices=True)
     # a trace that stopped early (diverged) or shares too few time points with the reference
-    complete = (trace.status == "completed" and len(common) >= 10
-                and trace.time_ns[-1] >= reference.time_ns[-1] - (trace.time_ns[1] - trace.time_ns[0]))
+    complete = (
+        trace.status == "completed"
+        and len(common) >= 10
+        and trace.time_ns[-1] >= reference.time_ns[-1] - (trace.time_ns[1] - trace.time_ns[0])
+    )
     out: dict[str, float] = {}
     for name, dofs in SIGNALS.items():
         ref = reference.displacement[:, dofs]

@@ -59,7 +59,8 @@ def check_state(outputs: np.ndarray, step: int, time_ns: int, scheme: str) -> No
     raise DivergenceError(
         f"the coupled state diverged at step {step} (t = {time_ns * 1e-9:.6f} s): "
         f"{v.DOF_NAMES[worst]} = {displacement[worst]:.3g}; shorten run.communication_step_s"
-        + ("" if scheme == "newmark" else " or use the newmark coupling (run.coupling)"))
+        + ("" if scheme == "newmark" else " or use the newmark coupling (run.coupling)")
+    )
 
 
 class ContactSource(Protocol):
@@ -67,11 +68,13 @@ class ContactSource(Protocol):
     `receive` is `contact` in two halves, so that the master can work while the service computes;
     `receive_values` is `receive` with the ContactResult made later (ContactValues)."""
 
-    def contact(self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray,
-                velocity: np.ndarray) -> ContactResult: ...
+    def contact(
+        self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray, velocity: np.ndarray
+    ) -> ContactResult: ...
 
-    def send(self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray,
-             velocity: np.ndarray) -> None: ...
+    def send(
+        self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray, velocity: np.ndarray
+    ) -> None: ...
 
     def receive(self) -> ContactResult: ...
 
@@ -86,16 +89,23 @@ class InProcessContact:
         self.last_round_trip_s = float("nan")
         self._result: ContactResult | None = None
 
-    def contact(self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray,
-                velocity: np.ndarray) -> ContactResult:
+    def contact(
+        self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray, velocity: np.ndarray
+    ) -> ContactResult:
         t0 = time.perf_counter()
-        result = self.model.evaluate(step, ns_to_s(time_ns), ns_to_s(end_time_ns),  # type: ignore[attr-defined]
-                                     displacement, velocity)
+        result = self.model.evaluate(
+            step,
+            ns_to_s(time_ns),
+            ns_to_s(end_time_ns),  # type: ignore[attr-defined]
+            displacement,
+            velocity,
+        )
         self.last_round_trip_s = time.perf_counter() - t0
         return result
 
-    def send(self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray,
-             velocity: np.ndarray) -> None:
+    def send(
+        self, step: int, time_ns: int, end_time_ns: int, displacement: np.ndarray, velocity: np.ndarray
+    ) -> None:
         self._result = self.contact(step, time_ns, end_time_ns, displacement, velocity)
 
     def receive(self) -> ContactResult:
@@ -114,20 +124,25 @@ def wheelset_kinematics(outputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return outputs[WS].reshape(4, 4), outputs[WS_RATE].reshape(4, 4)
 
 
-def pack_inputs(inputs: np.ndarray, contact: ContactResult, jacobians: bool,
-                stiffness: np.ndarray | None = None, damping: np.ndarray | None = None) -> None:
+def pack_inputs(
+    inputs: np.ndarray,
+    contact: ContactResult,
+    jacobians: bool,
+    stiffness: np.ndarray | None = None,
+    damping: np.ndarray | None = None,
+) -> None:
     """Write the contact into the FMU input vector (layout: vehicle_fmu/variables.py)."""
     block = inputs.reshape(v.N_WHEELSETS, N_IN)
-    block[:, v.IN_FORCE:v.IN_FORCE + 4] = contact.generalized_force
+    block[:, v.IN_FORCE : v.IN_FORCE + 4] = contact.generalized_force
     if jacobians:
         ku = contact.stiffness_jacobian if stiffness is None else stiffness
         cv = contact.damping_jacobian if damping is None else damping
-        block[:, v.IN_DFDU:v.IN_DFDU + 16] = ku.reshape(4, 16)
-        block[:, v.IN_DFDV:v.IN_DFDV + 16] = cv.reshape(4, 16)
+        block[:, v.IN_DFDU : v.IN_DFDU + 16] = ku.reshape(4, 16)
+        block[:, v.IN_DFDV : v.IN_DFDV + 16] = cv.reshape(4, 16)
     else:
-        block[:, v.IN_DFDU:v.IN_DFDV + 16] = 0.0
-    block[:, v.IN_RAIL:v.IN_RAIL + 4] = contact.rail_offset
-    block[:, v.IN_RAIL_RATE:v.IN_RAIL_RATE + 4] = contact.rail_rate
+        block[:, v.IN_DFDU : v.IN_DFDV + 16] = 0.0
+    block[:, v.IN_RAIL : v.IN_RAIL + 4] = contact.rail_offset
+    block[:, v.IN_RAIL_RATE : v.IN_RAIL_RATE + 4] = contact.rail_rate
 
 
 @dataclass
@@ -166,8 +181,15 @@ class CoSimulation:
     FMU step is the compiled one (native_step.NativeStep); without the kernels, construction
     raises native.KernelBuildError (a CommandError)."""
 
-    def __init__(self, fmu: VehicleFMU, source: ContactSource, scheme: str, step_ns: int,
-                 iterations_max: int = 20, tolerance_N: float = 1.0) -> None:
+    def __init__(
+        self,
+        fmu: VehicleFMU,
+        source: ContactSource,
+        scheme: str,
+        step_ns: int,
+        iterations_max: int = 20,
+        tolerance_N: float = 1.0,
+    ) -> None:
         if scheme not in ("newmark", "explicit", "iterative"):
             raise ValueError(f"unknown coupling scheme {scheme!r}")
         self.fmu, self.source, self.scheme = fmu, source, scheme
@@ -182,8 +204,7 @@ class CoSimulation:
 
     def initialize(self, initial_displacement: np.ndarray, start_ns: int = 0) -> None:
         """Set the initial state, the contact at the start as inputs, and initialise the FMU."""
-        params = {f"initial.{n}": float(x) for n, x in zip(v.DOF_NAMES, initial_displacement,
-                                                            strict=True)}
+        params = {f"initial.{n}": float(x) for n, x in zip(v.DOF_NAMES, initial_displacement, strict=True)}
         self.fmu.set_parameters(params)
         disp = initial_displacement[WS].reshape(4, 4)
         first = self.source.contact(0, start_ns, start_ns, disp, np.zeros((4, 4)))
@@ -223,24 +244,36 @@ class CoSimulation:
         self._next = None
         # interface residual of the previous step: its contact at t_n against what the FMU
         # assumed, computed when the step is booked (StepRecord.complete), off the critical path
-        residual_of = (None if self._predicted_end is None
-                       else (contact.values[_FORCE].reshape(4, 4), self._predicted_end))
+        residual_of = (
+            None
+            if self._predicted_end is None
+            else (contact.values[_FORCE].reshape(4, 4), self._predicted_end)
+        )
         if self.scheme == "iterative":
             end, fmu_s, residual, iterations = self._iterate(n, t_ns, start, contact)
         else:
-            end, self._predicted_end, fmu_s = self._native.step(
-                contact.values, start, self._rail_start, t_ns)
+            end, self._predicted_end, fmu_s = self._native.step(contact.values, start, self._rail_start, t_ns)
             residual, iterations = 0.0, 1
         # the outputs and the rail at this step's end, where the next step starts (the rail a
         # view of the contact's buffer, no copy)
         self._end, self._rail_start = end, contact.values[_RAIL].reshape(2, 4, 4)
-        return StepRecord(n, t_ns, start, contact, {
-            "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": fmu_s / iterations * 1e6,
-            "interface_residual": residual, "iterations": iterations,
-        }, residual_of)
+        return StepRecord(
+            n,
+            t_ns,
+            start,
+            contact,
+            {
+                "exchange_rtt_us": rtt_s * 1e6,
+                "fmu_step_us": fmu_s / iterations * 1e6,
+                "interface_residual": residual,
+                "iterations": iterations,
+            },
+            residual_of,
+        )
 
-    def _iterate(self, n: int, t_ns: int, start: np.ndarray,
-                 contact: ContactValues) -> tuple[np.ndarray, float, float, int]:
+    def _iterate(
+        self, n: int, t_ns: int, start: np.ndarray, contact: ContactValues
+    ) -> tuple[np.ndarray, float, float, int]:
         """The iterative scheme's step n: (end outputs, seconds in the FMU, interface residual of
         the accepted iterate, iterations). Each try is the compiled step from the saved state,
         with the Jacobians of the contact buffer replaced by the trapezoidal secant after the
@@ -275,11 +308,19 @@ class CoSimulation:
         if contact is None:
             contact = self._contact(n, t_ns, start)
             rtt_s = time.perf_counter() - t0
-        residual_of = (None if self._predicted_end is None
-                       else (contact.values[_FORCE].reshape(4, 4), self._predicted_end))
-        return StepRecord(n, t_ns, start, contact, {
-            "exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": 0.0, "interface_residual": 0.0,
-            "iterations": 0}, residual_of)
+        residual_of = (
+            None
+            if self._predicted_end is None
+            else (contact.values[_FORCE].reshape(4, 4), self._predicted_end)
+        )
+        return StepRecord(
+            n,
+            t_ns,
+            start,
+            contact,
+            {"exchange_rtt_us": rtt_s * 1e6, "fmu_step_us": 0.0, "interface_residual": 0.0, "iterations": 0},
+            residual_of,
+        )
 
     def _save_state(self) -> object:
         self.fmu.free_state(self._state)

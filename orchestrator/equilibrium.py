@@ -43,9 +43,16 @@ def contact_stiffness(result: object) -> np.ndarray:
     return wheelset_blocks(result.stiffness_jacobian)  # type: ignore[attr-defined]
 
 
-def static_equilibrium(M: np.ndarray, K: np.ndarray, gravity_mps2: float, source: ContactSource,
-                       start_ns: int = 0, relative_tolerance: float = 1e-10, max_iterations: int = 60,
-                       initial_penetration_m: float = 1e-4) -> np.ndarray:
+def static_equilibrium(
+    M: np.ndarray,
+    K: np.ndarray,
+    gravity_mps2: float,
+    source: ContactSource,
+    start_ns: int = 0,
+    relative_tolerance: float = 1e-10,
+    max_iterations: int = 60,
+    initial_penetration_m: float = 1e-4,
+) -> np.ndarray:
     """Displacements (25,) at which the suspension, gravity and contact are in balance."""
     f_g = gravity_force(M, gravity_mps2)
     zero = np.zeros((4, 4))
@@ -65,8 +72,9 @@ def static_equilibrium(M: np.ndarray, K: np.ndarray, gravity_mps2: float, source
         try:
             du = np.linalg.solve(tangent, -residual)
         except np.linalg.LinAlgError:
-            raise EquilibriumError("the tangent stiffness is singular: a wheel is out of contact "
-                                   "and the vehicle is not held") from None
+            raise EquilibriumError(
+                "the tangent stiffness is singular: a wheel is out of contact and the vehicle is not held"
+            ) from None
         # backtrack while a trial step would lift a wheel off the rail (zero Hertz stiffness)
         for _halving in range(40):
             trial = u + du
@@ -75,5 +83,7 @@ def static_equilibrium(M: np.ndarray, K: np.ndarray, gravity_mps2: float, source
                 break
             du *= 0.5
         u = trial
-    raise EquilibriumError(f"no static equilibrium after {max_iterations} Newton iterations "
-                           f"(residual {np.abs(residual).max():.3g} N)")
+    raise EquilibriumError(
+        f"no static equilibrium after {max_iterations} Newton iterations "
+        f"(residual {np.abs(residual).max():.3g} N)"
+    )

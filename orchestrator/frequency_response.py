@@ -25,9 +25,14 @@ if TYPE_CHECKING:
 from vehicle_fmu.modal import add_wheelset_blocks
 
 
-def on_track_matrices(M: np.ndarray, C: np.ndarray, K: np.ndarray, gravity_mps2: float,
-                      speed_mps: float, contact: ContactParameters | None = None,
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def on_track_matrices(
+    M: np.ndarray,
+    C: np.ndarray,
+    K: np.ndarray,
+    gravity_mps2: float,
+    speed_mps: float,
+    contact: ContactParameters | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(K + K_c, C + C_c, K_c block, C_c block) at the static wheel load and `speed_mps`."""
     from orchestrator.modal_command import static_wheel_load_N
     from track_service.model import on_track_stiffness
@@ -38,8 +43,12 @@ def on_track_matrices(M: np.ndarray, C: np.ndarray, K: np.ndarray, gravity_mps2:
     return add_wheelset_blocks(K, k_block), add_wheelset_blocks(C, c_block), k_block, c_block
 
 
-def vertical_rail_input(wavelength_m: float, wheelset_x_m: Sequence[float], lag_deg: float = 0.0,
-                        contact_half_distance_m: float = 0.75) -> np.ndarray:
+def vertical_rail_input(
+    wavelength_m: float,
+    wheelset_x_m: Sequence[float],
+    lag_deg: float = 0.0,
+    contact_half_distance_m: float = 0.75,
+) -> np.ndarray:
     """Complex rail offsets (4, 4) per metre of amplitude for z_L = sin(Ωx), z_R = sin(Ωx − lag):
     z_rail = mean of the rails, roll_rail = (z_L − z_R) / (2 b0); value = Im(R e^{iωt})."""
     k = 2.0 * math.pi / wavelength_m
@@ -53,11 +62,18 @@ def vertical_rail_input(wavelength_m: float, wheelset_x_m: Sequence[float], lag_
     return R
 
 
-def harmonic_response(M: np.ndarray, C_total: np.ndarray, K_total: np.ndarray, k_block: np.ndarray,
-                      c_block: np.ndarray, omega_radps: float, rail: np.ndarray) -> np.ndarray:
+def harmonic_response(
+    M: np.ndarray,
+    C_total: np.ndarray,
+    K_total: np.ndarray,
+    k_block: np.ndarray,
+    c_block: np.ndarray,
+    omega_radps: float,
+    rail: np.ndarray,
+) -> np.ndarray:
     """Complex amplitudes (25,) of all DOFs for the complex rail offsets `rail` (4, 4)."""
     forcing = np.zeros(v.N_DOF, dtype=complex)
     for j in range(v.N_WHEELSETS):
         forcing[v.wheelset_dof_slice(j)] = (k_block + 1j * omega_radps * c_block) @ rail[j]
-    dynamic = -omega_radps**2 * M + 1j * omega_radps * C_total + K_total
+    dynamic = -(omega_radps**2) * M + 1j * omega_radps * C_total + K_total
     return np.linalg.solve(dynamic, forcing)

@@ -69,8 +69,9 @@ N_VALUES = len(VALUE_PATHS)
 LIMIT_NAMES = ("sperling", "y_over_q", "delta_q_over_q")
 
 # the car body outputs the indices read
-_Z_ACCEL, _ROLL_ACCEL, _PITCH_ACCEL, _ROLL = (OUTPUT_NAMES.index(f"carbody.{name}") for name in
-                                              ("z_accel", "roll_accel", "pitch_accel", "roll"))
+_Z_ACCEL, _ROLL_ACCEL, _PITCH_ACCEL, _ROLL = (
+    OUTPUT_NAMES.index(f"carbody.{name}") for name in ("z_accel", "roll_accel", "pitch_accel", "roll")
+)
 
 
 def nadal_limit(flange_angle_deg: float = 70.0, friction: float = 0.36) -> float:
@@ -189,7 +190,7 @@ class IndexCalculator:
         self._yq = self.values[_YQ].reshape(N_WHEELSETS, 2)
         self._dq = self.values[_DQ].reshape(N_WHEELSETS, 2)
         self._sy = self.values[_SY]
-        self._tracked = self.values[_YQ.start:_SY.stop]
+        self._tracked = self.values[_YQ.start : _SY.stop]
 
     # pickle (the recorder process gets a copy): views would come back as separate arrays
     def __getstate__(self) -> dict[str, Any]:
@@ -208,8 +209,9 @@ class IndexCalculator:
             raise ValueError(f"static_wheel_load_N must be a positive (4, 2) array, got {q0!r}")
         self.static_wheel_load_N = q0
         self._inv_q0 = 1.0 / q0
-        self.prudhomme_limit_N = np.array([prudhomme_limit_N(a, self.prudhomme_alpha)
-                                           for a in q0.sum(axis=1)])
+        self.prudhomme_limit_N = np.array(
+            [prudhomme_limit_N(a, self.prudhomme_alpha) for a in q0.sum(axis=1)]
+        )
         self.values[_SY_LIMIT] = self.prudhomme_limit_N
 
     def _static_load_from(self, normal_force_N: np.ndarray, n_rows: int) -> int:
@@ -226,23 +228,37 @@ class IndexCalculator:
     def step(self, vehicle_outputs: np.ndarray, contact: ContactResult) -> None:
         """Take one communication step's data; `values` then holds the current indices."""
         out = np.empty((1, N_VALUES))
-        self.step_batch(vehicle_outputs[None], contact.normal_force_N[None],
-                        contact.lateral_force_N[None], contact.generalized_force[None], out)
+        self.step_batch(
+            vehicle_outputs[None],
+            contact.normal_force_N[None],
+            contact.lateral_force_N[None],
+            contact.generalized_force[None],
+            out,
+        )
 
-    def step_batch(self, vehicle_outputs: np.ndarray, normal_force_N: np.ndarray,
-                   lateral_force_N: np.ndarray, generalized_force: np.ndarray,
-                   out: np.ndarray) -> None:
+    def step_batch(
+        self,
+        vehicle_outputs: np.ndarray,
+        normal_force_N: np.ndarray,
+        lateral_force_N: np.ndarray,
+        generalized_force: np.ndarray,
+        out: np.ndarray,
+    ) -> None:
         """B steps at once: `vehicle_outputs` (B, 75), `normal_force_N` and `lateral_force_N`
         (B, 4, 2), `generalized_force` (B, 4, 4). `out` (B, N_VALUES) receives each step's
         `values`; `values` ends as the last step's. The same numbers whatever the split of a run
         into batches (tests/test_indices.py)."""
         if len(vehicle_outputs):
-            self._batch(vehicle_outputs, normal_force_N, lateral_force_N,
-                        generalized_force[:, :, 1], out)
+            self._batch(vehicle_outputs, normal_force_N, lateral_force_N, generalized_force[:, :, 1], out)
 
-    def _batch(self, vehicle_outputs: np.ndarray, normal_force_N: np.ndarray,
-                     lateral_force_N: np.ndarray, axle_lateral_N: np.ndarray,
-                     out: np.ndarray) -> None:
+    def _batch(
+        self,
+        vehicle_outputs: np.ndarray,
+        normal_force_N: np.ndarray,
+        lateral_force_N: np.ndarray,
+        axle_lateral_N: np.ndarray,
+        out: np.ndarray,
+    ) -> None:
         """step_batch: the sliding means by `SlidingMean.push_batch`, the Sperling windows at
         their steps, the maxima folded row by row."""
         n_rows = len(vehicle_outputs)
@@ -262,8 +278,8 @@ class IndexCalculator:
         start = 0
         for end in [*updates, n_rows - 1]:
             first = max(start, end + 1 - n_s)  # older samples of the segment are overwritten anyway
-            self._accel[:, ks[first:end + 1] % n_s] = samples[:, first:end + 1]
-            out[start:end + 1, _WZ] = self.values[_WZ]
+            self._accel[:, ks[first : end + 1] % n_s] = samples[:, first : end + 1]
+            out[start : end + 1, _WZ] = self.values[_WZ]
             if updates and end == updates[0]:
                 updates.pop(0)
                 self._k = k0 + end  # the window's last step, as `step` sees it
@@ -278,8 +294,9 @@ class IndexCalculator:
         out[:first_loaded, _SY_LIMIT] = prev_limit
         if first_loaded < n_rows and self.static_wheel_load_N is not None:
             loaded = normal_force_N[first_loaded:].reshape(-1, 2 * N_WHEELSETS)
-            out[first_loaded:, _DQ] = ((self.static_wheel_load_N.reshape(-1) - loaded)
-                                       * self._inv_q0.reshape(-1))
+            out[first_loaded:, _DQ] = (self.static_wheel_load_N.reshape(-1) - loaded) * self._inv_q0.reshape(
+                -1
+            )
             out[first_loaded:, _SY_LIMIT] = self.prudhomme_limit_N
         self._prud.push_batch(axle_lateral_N, out[:, _SY])
         out[:, _DIST] = ks * self.dt_s * self.speed_mps
@@ -287,18 +304,23 @@ class IndexCalculator:
         # maxima of Y/Q, ΔQ/Q, ΣY and the minimum of ΣY: folded row by row from the running ones
         first_max = max(first_loaded, self._settle_steps - k0, 0)
         if first_max < n_rows:
-            tracked = out[first_max:, _YQ.start:_SY.stop]
+            tracked = out[first_max:, _YQ.start : _SY.stop]
             np.maximum.reduce(np.vstack((self._max, tracked)), axis=0, out=self._max)
-            np.minimum.reduce(np.vstack((self._min_sy, out[first_max:, _SY])), axis=0,
-                              out=self._min_sy)
+            np.minimum.reduce(np.vstack((self._min_sy, out[first_max:, _SY])), axis=0, out=self._min_sy)
         self.values[...] = out[-1]
         self._k = k0 + n_rows
 
     def _update_sperling(self, start: int) -> None:
         # the ring in time order: oldest sample at `start`
         block = np.concatenate((self._accel[:, start:], self._accel[:, :start]), axis=1)
-        wz = np.array([self._wz_vertical(block[0]), self._wz_vertical(block[1]),
-                       self._wz_vertical(block[2]), self._wz_lateral(block[3])])
+        wz = np.array(
+            [
+                self._wz_vertical(block[0]),
+                self._wz_vertical(block[1]),
+                self._wz_vertical(block[2]),
+                self._wz_lateral(block[3]),
+            ]
+        )
         self.values[_WZ] = wz
         window_end_step = self._k  # the window's last sample is this step
         if window_end_step + 1 - self._n_sperling >= self._settle_steps:
@@ -331,16 +353,19 @@ class IndexCalculator:
         `passed` is None where an index could not be evaluated (e.g. a run shorter than one
         Sperling window).
         """
+
         def per_wheel(a: np.ndarray) -> dict[str, dict[str, float | None]]:
-            return {f"wheelset{w + 1}": {s: _finite_or_none(a[w, i]) for i, s in enumerate(SIDES)}
-                    for w in range(N_WHEELSETS)}
+            return {
+                f"wheelset{w + 1}": {s: _finite_or_none(a[w, i]) for i, s in enumerate(SIDES)}
+                for w in range(N_WHEELSETS)
+            }
 
         evaluated = self._k > self._settle_steps and self.static_wheel_load_N is not None
         n_yq = _YQ.stop - _YQ.start
         max_yq = self._max[:n_yq].reshape(N_WHEELSETS, 2)
-        max_dq = self._max[n_yq:n_yq + (_DQ.stop - _DQ.start)].reshape(N_WHEELSETS, 2)
+        max_dq = self._max[n_yq : n_yq + (_DQ.stop - _DQ.start)].reshape(N_WHEELSETS, 2)
         # + 0.0: a zero minimum negated is -0.0, which would be recorded as such
-        max_sy = np.maximum(self._max[_SY.start - _YQ.start:], -self._min_sy) + 0.0
+        max_sy = np.maximum(self._max[_SY.start - _YQ.start :], -self._min_sy) + 0.0
         yq_max = float(max_yq.max()) if evaluated else math.nan
         dq_max = float(max_dq.max()) if evaluated else math.nan
         sy_ratio = max_sy / self.prudhomme_limit_N if evaluated else np.full(4, np.nan)
@@ -350,40 +375,57 @@ class IndexCalculator:
             wz_max, wz_mean = hist.max(axis=0), hist.mean(axis=0)
         else:
             wz_max = wz_mean = np.full(len(SPERLING_CHANNELS), np.nan)
-        sperling = {c: {"max": _finite_or_none(wz_max[i]), "mean": _finite_or_none(wz_mean[i])}
-                    for i, c in enumerate(SPERLING_CHANNELS)}
+        sperling = {
+            c: {"max": _finite_or_none(wz_max[i]), "mean": _finite_or_none(wz_mean[i])}
+            for i, c in enumerate(SPERLING_CHANNELS)
+        }
         sections: dict[str, dict[str, Any]] = {
             "sperling": {
-                **sperling, "windows": len(self._wz_history), "window_s": self.sperling_window_s,
-                "floor_height_m": self.floor_height_m, "limit": self.sperling_limit,
+                **sperling,
+                "windows": len(self._wz_history),
+                "window_s": self.sperling_window_s,
+                "floor_height_m": self.floor_height_m,
+                "limit": self.sperling_limit,
                 "passed": _pass(float(np.max(wz_max)), self.sperling_limit),
             },
             "nadal": {
-                "max_y_over_q": per_wheel(max_yq), "max": _finite_or_none(yq_max),
-                "limit": self.nadal_limit, "flange_angle_deg": self.flange_angle_deg,
-                "friction": self.friction, "window_m": self.nadal_window_m,
+                "max_y_over_q": per_wheel(max_yq),
+                "max": _finite_or_none(yq_max),
+                "limit": self.nadal_limit,
+                "flange_angle_deg": self.flange_angle_deg,
+                "friction": self.friction,
+                "window_m": self.nadal_window_m,
                 "passed": _pass(yq_max, self.nadal_limit),
             },
             "wheel_unloading": {
-                "max_delta_q_over_q": per_wheel(max_dq), "max": _finite_or_none(dq_max),
+                "max_delta_q_over_q": per_wheel(max_dq),
+                "max": _finite_or_none(dq_max),
                 "limit": self.delta_q_limit,
-                "static_wheel_load_N": (None if self.static_wheel_load_N is None
-                                        else self.static_wheel_load_N.tolist()),
+                "static_wheel_load_N": (
+                    None if self.static_wheel_load_N is None else self.static_wheel_load_N.tolist()
+                ),
                 "passed": _pass(dq_max, self.delta_q_limit),
             },
             "prudhomme": {
-                "max_abs_sum_y_N": {f"wheelset{w + 1}": _finite_or_none(max_sy[w])
-                                    for w in range(N_WHEELSETS)},
-                "limit_N": {f"wheelset{w + 1}": _finite_or_none(self.prudhomme_limit_N[w])
-                            for w in range(N_WHEELSETS)},
-                "alpha": self.prudhomme_alpha, "window_m": self.prudhomme_window_m,
+                "max_abs_sum_y_N": {
+                    f"wheelset{w + 1}": _finite_or_none(max_sy[w]) for w in range(N_WHEELSETS)
+                },
+                "limit_N": {
+                    f"wheelset{w + 1}": _finite_or_none(self.prudhomme_limit_N[w]) for w in range(N_WHEELSETS)
+                },
+                "alpha": self.prudhomme_alpha,
+                "window_m": self.prudhomme_window_m,
                 "passed": _pass(float(np.max(sy_ratio)), 1.0),
             },
         }
         verdicts = [section["passed"] for section in sections.values()]
         passed = None if None in verdicts else all(verdicts)
-        return {**sections, "steps": self._k, "settle_time_s": self._settle_steps * self.dt_s,
-                "passed": passed}
+        return {
+            **sections,
+            "steps": self._k,
+            "settle_time_s": self._settle_steps * self.dt_s,
+            "passed": passed,
+        }
 
 
 def _finite_or_none(x: float) -> float | None:

@@ -48,13 +48,15 @@ def read_fmi3_description(path: str | Path) -> ModelDescription:
             raise InterfaceError(
                 f"{path} is an FMI {version} FMU: railcosim run drives the vehicle FMU through FMI "
                 "3.0 co-simulation calls, so it needs an FMI 3.0 co-simulation FMU (FMI 2.0 builds, "
-                "railcosim build-fmu --fmi 2, are for libcosim)")
+                "railcosim build-fmu --fmi 2, are for libcosim)"
+            )
         md = read_description(path)
     except VehicleFMUError as exc:
         raise InterfaceError(str(exc)) from None
     if md.coSimulation is None:
-        raise InterfaceError(f"{path} does not support co-simulation: railcosim run needs an FMI "
-                             "3.0 co-simulation FMU")
+        raise InterfaceError(
+            f"{path} does not support co-simulation: railcosim run needs an FMI 3.0 co-simulation FMU"
+        )
     return md
 
 
@@ -70,7 +72,9 @@ def interface_problems(md: ModelDescription) -> list[str]:
         elif var.causality != causality or var.type != kind:
             wrong.append(f"{name}: is {var.causality} {var.type}, expected {causality} {kind}")
         elif name in ("M", "C", "K") and [d.start for d in var.dimensions] not in (
-                [str(v.N_DOF)] * 2, [v.N_DOF] * 2):
+            [str(v.N_DOF)] * 2,
+            [v.N_DOF] * 2,
+        ):
             wrong.append(f"{name}: must be a {v.N_DOF}x{v.N_DOF} array")
         elif causality in ("input", "output") and var.valueReference != refs[name]:
             # the step sets the inputs and gets the outputs by the built-in value references
@@ -85,25 +89,33 @@ def interface_problems(md: ModelDescription) -> list[str]:
     return problems
 
 
-def require_vehicle_interface(path: str | Path, coupling: str = "newmark",
-                              parameters: Iterable[str] = ()) -> None:
+def require_vehicle_interface(
+    path: str | Path, coupling: str = "newmark", parameters: Iterable[str] = ()
+) -> None:
     """Raise InterfaceError (one line) unless `path` can stand in for the built-in vehicle FMU
     under `coupling` and has every parameter the scenario sets."""
     md = read_fmi3_description(path)
     problems = interface_problems(md)
     if problems:
-        raise InterfaceError(f"{path} does not have the vehicle FMU's interface: "
-                             f"{'; '.join(problems)}; give it {INTERFACE_DOC} (names, kinds and "
-                             "the value references railcosim run's step uses)")
+        raise InterfaceError(
+            f"{path} does not have the vehicle FMU's interface: "
+            f"{'; '.join(problems)}; give it {INTERFACE_DOC} (names, kinds and "
+            "the value references railcosim run's step uses)"
+        )
     if coupling == "iterative" and not md.coSimulation.canGetAndSetFMUstate:
-        raise InterfaceError(f'{path} cannot get and set its FMU state, which run.coupling = '
-                             '"iterative" needs to repeat a step: use another coupling, or an FMU '
-                             'with canGetAndSetFMUState="true"')
-    settable = {var.name for var in md.modelVariables
-                if var.causality == "parameter" and var.type == "Float64"}
+        raise InterfaceError(
+            f"{path} cannot get and set its FMU state, which run.coupling = "
+            '"iterative" needs to repeat a step: use another coupling, or an FMU '
+            'with canGetAndSetFMUState="true"'
+        )
+    settable = {
+        var.name for var in md.modelVariables if var.causality == "parameter" and var.type == "Float64"
+    }
     for name in parameters:
         if name not in settable:
             # the words of the built-in FMU's unknown parameter (orchestrator/scenario.py)
             hint = " (the FMU's substeps is run.substeps)" if name == v.SUBSTEPS_NAME else ""
-            raise InterfaceError(f'scenario: vehicle.parameters."{name}": the vehicle FMU {path} '
-                                 f"has no parameter '{name}'{hint}")
+            raise InterfaceError(
+                f'scenario: vehicle.parameters."{name}": the vehicle FMU {path} '
+                f"has no parameter '{name}'{hint}"
+            )

@@ -51,7 +51,7 @@ def run_libcosim(scenario_name: str, overrides: Sequence[str], out: Path) -> dic
     for i, name in enumerate(v.PARAMETER_NAMES):
         value = params.get(name)
         if name.startswith("initial.") and not name.endswith("_rate"):
-            value = float(u0[v.DOF_NAMES.index(name[len("initial."):])])
+            value = float(u0[v.DOF_NAMES.index(name[len("initial.") :])])
         if value is not None:
             execution.real_initial_value(slave, v.VR_PARAM_BASE + i, float(value))
     execution.integer_initial_value(slave, v.VR_SUBSTEPS, int(scenario.run["substeps"]))
@@ -71,8 +71,13 @@ def run_libcosim(scenario_name: str, overrides: Sequence[str], out: Path) -> dic
     # libcosim initialises the FMU on its first step: the state at t_0 is the equilibrium
     outputs = np.concatenate([u0, np.zeros(v.N_DOF), initial_acceleration(M, K, u0, gravity, first)])
     loop_start = time.perf_counter()
-    with Recorder(out, scenario=scenario.data, modal=modal, versions=versions(fmu2),
-                  wheelset_x_m=wheelset_positions_m(params)) as recorder:
+    with Recorder(
+        out,
+        scenario=scenario.data,
+        modal=modal,
+        versions=versions(fmu2),
+        wheelset_x_m=wheelset_positions_m(params),
+    ) as recorder:
         for n in range(scenario.n_steps):
             t_ns = n * scenario.step_ns
             check_state(outputs, n, t_ns, "newmark")
@@ -86,16 +91,25 @@ def run_libcosim(scenario_name: str, overrides: Sequence[str], out: Path) -> dic
         # the state at the end time, as a run records it
         t_ns = scenario.n_steps * scenario.step_ns
         disp, vel = wheelset_kinematics(outputs)
-        recorder.record_step(scenario.n_steps, t_ns, outputs,
-                             source.contact(scenario.n_steps, t_ns, t_ns + scenario.step_ns, disp, vel), {})
+        recorder.record_step(
+            scenario.n_steps,
+            t_ns,
+            outputs,
+            source.contact(scenario.n_steps, t_ns, t_ns + scenario.step_ns, disp, vel),
+            {},
+        )
     loop_s = time.perf_counter() - loop_start
-    return {"wall_s": time.perf_counter() - t0, "steps": scenario.n_steps,
-            "sim_s": scenario.n_steps * scenario.step_ns * 1e-9,
-            "us_per_exchange": loop_s / scenario.n_steps * 1e6}
+    return {
+        "wall_s": time.perf_counter() - t0,
+        "steps": scenario.n_steps,
+        "sim_s": scenario.n_steps * scenario.step_ns * 1e-9,
+        "us_per_exchange": loop_s / scenario.n_steps * 1e6,
+    }
 
 
-def initial_acceleration(M: np.ndarray, K: np.ndarray, u0: np.ndarray, gravity: float,
-                         contact: Any) -> np.ndarray:
+def initial_acceleration(
+    M: np.ndarray, K: np.ndarray, u0: np.ndarray, gravity: float, contact: Any
+) -> np.ndarray:
     """The FMU's accelerations at initialisation: gravity, suspension and contact at u0, at rest."""
     from orchestrator.equilibrium import generalized_contact, gravity_force
 

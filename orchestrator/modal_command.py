@@ -38,9 +38,12 @@ def on_track_stiffness(M: np.ndarray, K: np.ndarray, gravity_mps2: float) -> tup
     contact = ContactParameters()
     load = static_wheel_load_N(M, gravity_mps2)
     block, _ = contact_stiffness(contact, load, 0.0)
-    info = {"static_wheel_load_N": load, "hertz_stiffness_N_per_m": float(block[0, 0]) / 2,
-            "contact_half_distance_m": contact.contact_half_distance_m,
-            "wheelset_contact_stiffness": block.tolist()}
+    info = {
+        "static_wheel_load_N": load,
+        "hertz_stiffness_N_per_m": float(block[0, 0]) / 2,
+        "contact_half_distance_m": contact.contact_half_distance_m,
+        "wheelset_contact_stiffness": block.tolist(),
+    }
     return add_wheelset_blocks(K, block), info
 
 
@@ -57,26 +60,35 @@ def _clean(obj: object) -> object:
 
 def frequency_shift_table(free: ModalResult, track: ModalResult, M: np.ndarray) -> str:
     """Each on-track mode against the free mode whose shape it resembles most (MAC)."""
-    lines = ["How the frequencies move on the track (each on-track mode matched to the free mode "
-             "of most similar shape, mass-weighted MAC):", ""]
+    lines = [
+        "How the frequencies move on the track (each on-track mode matched to the free mode "
+        "of most similar shape, mass-weighted MAC):",
+        "",
+    ]
     header = f"{'on-track':>8} {'f_n Hz':>8} {'ζ':>6}  {'free':>5} {'f_n Hz':>8} {'MAC':>5}  dominant DOFs"
     lines += [header, "-" * len(header)]
     for m in track.modes:
         scores = [mac(m.shape, f.shape, M) for f in free.modes]
         best = int(np.argmax(scores))
         f = free.modes[best]
-        match = f"{f.n:5d} {f.f_n:8.3f} {scores[best]:5.2f}" if scores[best] >= 0.5 else \
-            f"{'new':>5} {'':>8} {scores[best]:5.2f}"
+        match = (
+            f"{f.n:5d} {f.f_n:8.3f} {scores[best]:5.2f}"
+            if scores[best] >= 0.5
+            else f"{'new':>5} {'':>8} {scores[best]:5.2f}"
+        )
         lines.append(f"{m.n:8d} {m.f_n:8.3f} {m.zeta:6.3f}  {match}  " + ", ".join(m.dominant_dofs))
     return "\n".join(lines)
 
 
-def run_modal(parameters: dict[str, float], wavelengths_m: list[float] | None, on_track: bool,
-              as_json: bool) -> int:
+def run_modal(
+    parameters: dict[str, float], wavelengths_m: list[float] | None, on_track: bool, as_json: bool
+) -> int:
     unknown = [name for name in parameters if name not in PARAMETER_NAMES and name != SUBSTEPS_NAME]
     if unknown:
-        raise CommandError(f"unknown FMU parameter(s): {', '.join(unknown)} (see the FMU's "
-                           "modelDescription.xml or docs/vehicle_fmu.md for the names)")
+        raise CommandError(
+            f"unknown FMU parameter(s): {', '.join(unknown)} (see the FMU's "
+            "modelDescription.xml or docs/vehicle_fmu.md for the names)"
+        )
     try:
         M, C, K = fmu_matrices(parameters)
     except VehicleFMUError as exc:
@@ -100,10 +112,12 @@ def run_modal(parameters: dict[str, float], wavelengths_m: list[float] | None, o
     print(table4(free))
     if track is not None and info is not None:
         print()
-        print(f"On the track: every wheelset held by the wheel-rail contact linearised at the static "
-              f"wheel load {info['static_wheel_load_N'] / 1e3:.2f} kN, at rest: vertical Hertz "
-              f"stiffness {info['hertz_stiffness_N_per_m']:.4g} N/m per wheel at y = "
-              f"±{info['contact_half_distance_m']} m, with its roll and gravitational lateral terms.")
+        print(
+            f"On the track: every wheelset held by the wheel-rail contact linearised at the static "
+            f"wheel load {info['static_wheel_load_N'] / 1e3:.2f} kN, at rest: vertical Hertz "
+            f"stiffness {info['hertz_stiffness_N_per_m']:.4g} N/m per wheel at y = "
+            f"±{info['contact_half_distance_m']} m, with its roll and gravitational lateral terms."
+        )
         print()
         print(table3(track, title="Table 3 on the track"))
         print()

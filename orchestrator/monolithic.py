@@ -28,9 +28,18 @@ class NewtonError(RuntimeError):
 
 
 class MonolithicReference:
-    def __init__(self, M: np.ndarray, C: np.ndarray, K: np.ndarray, gravity_mps2: float,
-                 track_model: TrackModel, step_ns: int, substeps: int, max_newton: int = 30,
-                 relative_tolerance: float = 1e-10) -> None:
+    def __init__(
+        self,
+        M: np.ndarray,
+        C: np.ndarray,
+        K: np.ndarray,
+        gravity_mps2: float,
+        track_model: TrackModel,
+        step_ns: int,
+        substeps: int,
+        max_newton: int = 30,
+        relative_tolerance: float = 1e-10,
+    ) -> None:
         self.M, self.C, self.K = M, C, K
         self.f_g = gravity_force(M, gravity_mps2)
         self.model = track_model
@@ -59,8 +68,9 @@ class MonolithicReference:
         self.v = np.zeros(25)
         self.t_s = start_ns * 1e-9
         result = self._contact(self.t_s, self.u, self.v)
-        self.a = np.linalg.solve(self.M, self.f_g + generalized_contact(result) - self.C @ self.v
-                                 - self.K @ self.u)
+        self.a = np.linalg.solve(
+            self.M, self.f_g + generalized_contact(result) - self.C @ self.v - self.K @ self.u
+        )
         self._current = result
 
     def _substep(self, t_next: float) -> None:
@@ -71,19 +81,22 @@ class MonolithicReference:
             a = self.a0 * (u - u_k) - self.a2 * v_k - a_k
             vel = v_k + self.dt * ((1 - GAMMA) * a_k + GAMMA * a)
             result = self._contact(t_next, u, vel)
-            residual = (self.M @ a + self.C @ vel + self.K @ u - self.f_g
-                        - generalized_contact(result))
+            residual = self.M @ a + self.C @ vel + self.K @ u - self.f_g - generalized_contact(result)
             if at_roundoff or np.abs(residual).max() <= self.tol:
                 break
-            tangent = (self.base_tangent - contact_stiffness(result)
-                       - self.a1 * wheelset_blocks(result.damping_jacobian))
+            tangent = (
+                self.base_tangent
+                - contact_stiffness(result)
+                - self.a1 * wheelset_blocks(result.damping_jacobian)
+            )
             du = self._solve(tangent, residual)
             u = u - du
             # an update at round-off level: one more evaluation at u and done
             at_roundoff = float(np.abs(du).max()) <= 1e-13
         else:
-            raise NewtonError(f"Newton did not converge at t = {t_next:.6f} s "
-                              f"(residual {np.abs(residual).max():.3g} N)")
+            raise NewtonError(
+                f"Newton did not converge at t = {t_next:.6f} s (residual {np.abs(residual).max():.3g} N)"
+            )
         self.u, self.v, self.a, self._current = u, vel, a, result
 
     def step(self, n: int, meanwhile: Callable[[], None] | None = None) -> StepRecord:
@@ -92,9 +105,13 @@ class MonolithicReference:
             meanwhile()
         t_ns = n * self.step_ns
         outputs = np.concatenate([self.u, self.v, self.a])
-        record = StepRecord(n, t_ns, outputs, self._current, {
-            "exchange_rtt_us": 0.0, "fmu_step_us": 0.0, "interface_residual": 0.0,
-            "iterations": 1})
+        record = StepRecord(
+            n,
+            t_ns,
+            outputs,
+            self._current,
+            {"exchange_rtt_us": 0.0, "fmu_step_us": 0.0, "interface_residual": 0.0, "iterations": 1},
+        )
         for k in range(1, self.substeps + 1):
             self._substep(t_ns * 1e-9 + k * self.dt)
         return record
@@ -103,9 +120,13 @@ class MonolithicReference:
         """The state at t_n after n steps, with its contact (CoSimulation.end_record's signature)."""
         if meanwhile is not None:
             meanwhile()
-        return StepRecord(n, n * self.step_ns, np.concatenate([self.u, self.v, self.a]),
-                          self._current, {"exchange_rtt_us": 0.0, "fmu_step_us": 0.0,
-                                          "interface_residual": 0.0, "iterations": 0})
+        return StepRecord(
+            n,
+            n * self.step_ns,
+            np.concatenate([self.u, self.v, self.a]),
+            self._current,
+            {"exchange_rtt_us": 0.0, "fmu_step_us": 0.0, "interface_residual": 0.0, "iterations": 0},
+        )
 
     def close(self) -> None:
         """Nothing to release (the Algorithm interface: a co-simulation frees its FMU state)."""

@@ -28,13 +28,14 @@ from vehicle_fmu.build import cache_dir  # the one railcosim cache, beside the F
 
 SOURCES = (Path(__file__).with_name("master_kernels.c"),)
 # -ffp-contract=off: no fused multiply-adds, every operation rounded as numpy and Python round it
-_FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-ffp-contract=off", "-Wall", "-Wextra",
-          "-Werror")
+_FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror")
 _I64, _PTR, _F64 = ctypes.c_int64, ctypes.c_void_p, ctypes.c_double
 _SIGNATURES: dict[str, tuple[Any, list[Any]]] = {
     "railcosim_master_step": (_I64, [_PTR, _PTR, _PTR, _PTR, _I64, _PTR, _PTR, _PTR, _PTR]),
-    "railcosim_read_reply": (_I64, [ctypes.c_char_p, _I64, ctypes.c_char_p, _I64, _I64, _I64,
-                                    _I64, _PTR, _PTR]),
+    "railcosim_read_reply": (
+        _I64,
+        [ctypes.c_char_p, _I64, ctypes.c_char_p, _I64, _I64, _I64, _I64, _PTR, _PTR],
+    ),
 }
 # Called with the GIL kept (as VehicleFMU binds the FMU's per-step functions: a step of tens of µs
 # that lets a Zenoh callback thread take the GIL makes the stepping thread wait far longer).
@@ -46,8 +47,9 @@ class KernelBuildError(CommandError):
 
 
 def library_path() -> Path:
-    digest = hashlib.sha256(b"".join(src.read_bytes() for src in SOURCES)
-                            + " ".join(_FLAGS).encode()).hexdigest()
+    digest = hashlib.sha256(
+        b"".join(src.read_bytes() for src in SOURCES) + " ".join(_FLAGS).encode()
+    ).hexdigest()
     return cache_dir() / "native" / digest[:16] / "librailcosim_kernels.so"
 
 
@@ -56,9 +58,12 @@ def _build(path: Path) -> None:
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=path.parent)
     os.close(fd)
     try:
-        proc = subprocess.run([os.environ.get("CC", "cc"), *_FLAGS, "-o", tmp,
-                               *map(str, SOURCES), "-lm"],
-                              capture_output=True, text=True, timeout=120)
+        proc = subprocess.run(
+            [os.environ.get("CC", "cc"), *_FLAGS, "-o", tmp, *map(str, SOURCES), "-lm"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         if proc.returncode != 0:
             names = " and ".join(src.name for src in SOURCES)
             raise OSError(f"compiling {names} failed:\n{proc.stderr.strip()}")
@@ -70,8 +75,9 @@ def _build(path: Path) -> None:
 
 def _load() -> Any:
     if sys.byteorder != "little":  # railcosim_read_reply copies the wire's values as native doubles
-        raise OSError("they read the protocol's little-endian values as native doubles: "
-                      "not on this big-endian machine")
+        raise OSError(
+            "they read the protocol's little-endian values as native doubles: not on this big-endian machine"
+        )
     if os.name != "posix":
         raise OSError("only built on POSIX systems")
     path = library_path()

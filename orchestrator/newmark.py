@@ -40,8 +40,7 @@ class LinearNewmark:
         return NewmarkState(u0.copy(), v0.copy(), a0)
 
     def step(self, s: NewmarkState, f_next: np.ndarray) -> NewmarkState:
-        rhs = (f_next + self.M @ (self.a0 * s.u + self.a2 * s.v + s.a)
-               + self.C @ (self.a1 * s.u + s.v))
+        rhs = f_next + self.M @ (self.a0 * s.u + self.a2 * s.v + s.a) + self.C @ (self.a1 * s.u + s.v)
         u = self._lu_solve(self._lu, rhs)
         a = self.a0 * (u - s.u) - self.a2 * s.v - s.a
         v = s.v + self.dt * ((1 - GAMMA) * s.a + GAMMA * a)

@@ -73,9 +73,14 @@ class RecordingObserver:
         self._start_m, self._speed_mps = start_position_m, speed_mps
 
     def step_finished(self, record: StepRecord) -> None:
-        self.recorder.record_step(record.step, record.time_ns, record.outputs, record.contact_at_start,
-                                  record.cosim,
-                                  track_position_m=self._start_m + self._speed_mps * record.time_ns * 1e-9)
+        self.recorder.record_step(
+            record.step,
+            record.time_ns,
+            record.outputs,
+            record.contact_at_start,
+            record.cosim,
+            track_position_m=self._start_m + self._speed_mps * record.time_ns * 1e-9,
+        )
 
 
 class LiveStatePublisher:
@@ -93,8 +98,9 @@ class LiveStatePublisher:
         from track_service.zenoh_config import MatchingFlag
 
         self._encoder = VehicleStateEncoder(run_id)
-        self._pub = session.declare_publisher(keys.vehicle_state_key(run_id), express=False,
-                                              congestion_control=zenoh.CongestionControl.DROP)
+        self._pub = session.declare_publisher(
+            keys.vehicle_state_key(run_id), express=False, congestion_control=zenoh.CongestionControl.DROP
+        )
         self._watch = MatchingFlag(self._pub)  # nobody watching: nothing to encode or send
 
     def step_finished(self, record: StepRecord) -> None:

@@ -29,23 +29,30 @@ DEFAULT_ROUTER_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--listen", action="append", metavar="ENDPOINT",
-                        help=f"endpoint to listen on (repeatable; default {DEFAULT_ROUTER_ENDPOINT};"
-                             " use tcp/0.0.0.0:7447 to accept other hosts)")
-    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
-                        help="another router to connect to (repeatable)")
+    parser.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"endpoint to listen on (repeatable; default {DEFAULT_ROUTER_ENDPOINT};"
+        " use tcp/0.0.0.0:7447 to accept other hosts)",
+    )
+    parser.add_argument(
+        "--connect", action="append", metavar="ENDPOINT", help="another router to connect to (repeatable)"
+    )
     parser.add_argument("--config", metavar="FILE", help="Zenoh JSON5 configuration file")
 
 
-def router_config(listen: list[str] | None, connect: list[str] | None,
-                  config_file: str | None) -> zenoh.Config:
+def router_config(
+    listen: list[str] | None, connect: list[str] | None, config_file: str | None
+) -> zenoh.Config:
     config = build_config(listen, connect, config_file, default_listen=[DEFAULT_ROUTER_ENDPOINT])
     config.insert_json5("mode", '"router"')
     return config
 
 
-def serve(config: zenoh.Config, stop: threading.Event,
-          ready: Callable[[list[str]], None] | None = None) -> None:
+def serve(
+    config: zenoh.Config, stop: threading.Event, ready: Callable[[list[str]], None] | None = None
+) -> None:
     """Run a router session until `stop` is set."""
     with open_session(config) as session:
         if ready is not None:
@@ -74,9 +81,14 @@ def main(args: argparse.Namespace) -> int:
     previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     started = time.monotonic()
     try:
-        serve(config, stop, lambda where: print(
-            f"railcosim router: routing on {', '.join(where) or 'no endpoint'}; Ctrl-C to stop",
-            flush=True))
+        serve(
+            config,
+            stop,
+            lambda where: print(
+                f"railcosim router: routing on {', '.join(where) or 'no endpoint'}; Ctrl-C to stop",
+                flush=True,
+            ),
+        )
     except zenoh.ZError as exc:
         print(f"railcosim router: cannot start: {error_text(exc)}", file=sys.stderr)
         return 1

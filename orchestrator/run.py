@@ -78,8 +78,7 @@ def wheelset_positions_m(parameters: dict[str, float]) -> list[float]:
     defaults = {p.name: p.default for p in PHYSICAL_PARAMETERS}
     half_bogie = 0.5 * parameters.get("geometry.bogie_distance", defaults["geometry.bogie_distance"])
     half_axle = 0.5 * parameters.get("geometry.axle_distance", defaults["geometry.axle_distance"])
-    return [half_bogie + half_axle, half_bogie - half_axle, -half_bogie + half_axle,
-            -half_bogie - half_axle]
+    return [half_bogie + half_axle, half_bogie - half_axle, -half_bogie + half_axle, -half_bogie - half_axle]
 
 
 def versions(fmu_path: Path) -> dict[str, str]:
@@ -88,10 +87,16 @@ def versions(fmu_path: Path) -> dict[str, str]:
 
     from vehicle_fmu.build import source_hash
 
-    out = {"railcosim": package_version(), "python": platform.python_version(),
-           "platform": platform.platform(), "numpy": np.__version__,
-           "fmpy": fmpy.__version__, "mcap": getattr(mcap, "__version__", "unknown"),
-           "vehicle_fmu": str(fmu_path), "vehicle_fmu_source_sha256": source_hash(3)}
+    out = {
+        "railcosim": package_version(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "numpy": np.__version__,
+        "fmpy": fmpy.__version__,
+        "mcap": getattr(mcap, "__version__", "unknown"),
+        "vehicle_fmu": str(fmu_path),
+        "vehicle_fmu_source_sha256": source_hash(3),
+    }
     # SciPy computes only in the monolithic reference: named when this run used it (importing
     # it for its version string cost ~0.1 s of every run's start-up)
     if "scipy" in sys.modules:
@@ -104,8 +109,11 @@ def versions(fmu_path: Path) -> dict[str, str]:
 
 
 def resolve_output(scenario: Scenario, options: RunOptions) -> Path:
-    out = options.out or (Path(scenario.data["output"]["path"]) if scenario.data["output"]["path"]
-                          else Path("recordings") / f"{scenario.name}.mcap")
+    out = options.out or (
+        Path(scenario.data["output"]["path"])
+        if scenario.data["output"]["path"]
+        else Path("recordings") / f"{scenario.name}.mcap"
+    )
     if out.suffix != ".mcap":
         raise CommandError(f"the recording must be a .mcap file, got {out}")
     if out.exists() and not options.force:
@@ -135,12 +143,16 @@ class _Progress:
         sim_s = done * self.step_s
         rtf = sim_s / max(now - self.t0, 1e-9)
         if self.terminal:
-            sys.stderr.write(f"\r[{'#' * int(30 * frac):<30}] {100 * frac:5.1f}%  {sim_s:7.2f} of "
-                             f"{self.total * self.step_s:.2f} s simulated  {rtf:6.1f}x real time"
-                             + ("\n" if self.finished else ""))
+            sys.stderr.write(
+                f"\r[{'#' * int(30 * frac):<30}] {100 * frac:5.1f}%  {sim_s:7.2f} of "
+                f"{self.total * self.step_s:.2f} s simulated  {rtf:6.1f}x real time"
+                + ("\n" if self.finished else "")
+            )
         else:
-            sys.stderr.write(f"railcosim run: {100 * frac:.1f} % ({sim_s:.2f} of "
-                             f"{self.total * self.step_s:.2f} s simulated, {rtf:.1f}x real time)\n")
+            sys.stderr.write(
+                f"railcosim run: {100 * frac:.1f} % ({sim_s:.2f} of "
+                f"{self.total * self.step_s:.2f} s simulated, {rtf:.1f}x real time)\n"
+            )
         sys.stderr.flush()
 
     def step_finished(self, record: StepRecord) -> None:
@@ -158,8 +170,9 @@ class _Progress:
 
 
 @contextlib.contextmanager
-def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[str, Any],
-                    run_id: str) -> Iterator[Any]:
+def _contact_source(
+    scenario: Scenario, options: RunOptions, track_config: dict[str, Any], run_id: str
+) -> Iterator[Any]:
     """The track side: in-process model, an in-process service over Zenoh, or a remote one."""
     from track_service.model import TrackModel
 
@@ -174,19 +187,25 @@ def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[
     timeout_s = scenario.run["service_timeout_s"]
     if options.connect or options.zenoh_config:
         try:
-            config = build_config(listen=None, connect=list(options.connect) or None,
-                                  config_file=options.zenoh_config, config_option="--zenoh-config")
+            config = build_config(
+                listen=None,
+                connect=list(options.connect) or None,
+                config_file=options.zenoh_config,
+                config_option="--zenoh-config",
+            )
         except ZenohConfigError as exc:
             raise CommandError(str(exc)) from None
         where = ", ".join(options.connect) or str(options.zenoh_config)
         try:
             opened = open_session(config)
         except zenoh.ZError as exc:  # e.g. nothing listens at a --connect endpoint
-            raise CommandError(f"track service at {where}: cannot open a Zenoh session: "
-                               f"{error_text(exc)}") from None
-        with (opened as session,
-              TrackClient(session, run_id, timeout_s,
-                          busy_wait=scenario.run["busy_wait"]) as client):
+            raise CommandError(
+                f"track service at {where}: cannot open a Zenoh session: {error_text(exc)}"
+            ) from None
+        with (
+            opened as session,
+            TrackClient(session, run_id, timeout_s, busy_wait=scenario.run["busy_wait"]) as client,
+        ):
             try:
                 client.wait_until_alive(timeout_s)
                 client.configure(track_config)
@@ -198,8 +217,11 @@ def _contact_source(scenario: Scenario, options: RunOptions, track_config: dict[
 
     # one session shared by the service and the client: Zenoh delivers within it, no sockets
     config = build_config(listen=[], connect=[])
-    with (open_session(config) as session, TrackService(session, [run_id]),
-          TrackClient(session, run_id, timeout_s) as client):
+    with (
+        open_session(config) as session,
+        TrackService(session, [run_id]),
+        TrackClient(session, run_id, timeout_s) as client,
+    ):
         client.wait_until_alive(timeout_s)
         client.configure(track_config)
         yield client, session
@@ -253,16 +275,19 @@ def _check_size(scenario: Scenario, out: Path) -> None:
     size_mb = expected_size_bytes(scenario.n_steps + 1) / 1e6
     limit_mb = scenario.data["output"]["max_size_mb"]
     if size_mb > limit_mb:
-        raise CommandError(f"the recording would take ~{size_mb:,.0f} MB ({scenario.n_steps:,} steps), "
-                           f"more than output.max_size_mb = {limit_mb:g}; shorten run.track_length_m "
-                           "or raise the limit (--set output.max_size_mb=...)")
+        raise CommandError(
+            f"the recording would take ~{size_mb:,.0f} MB ({scenario.n_steps:,} steps), "
+            f"more than output.max_size_mb = {limit_mb:g}; shorten run.track_length_m "
+            "or raise the limit (--set output.max_size_mb=...)"
+        )
     # the disk's room, for runs that could fill it (a small one fails to write, if at all, with
     # the writer's own error)
     where = next((d for d in (out.parent, *out.parent.parents) if d.exists()), Path("."))
     free_mb = shutil.disk_usage(where).free / 1e6
     if size_mb > max(free_mb, 10.0):
-        raise CommandError(f"the recording would take ~{size_mb:,.0f} MB, and {where} has "
-                           f"{free_mb:,.0f} MB free")
+        raise CommandError(
+            f"the recording would take ~{size_mb:,.0f} MB, and {where} has {free_mb:,.0f} MB free"
+        )
 
 
 def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> RunResult:
@@ -277,8 +302,7 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
 
     if scenario.vehicle_fmu:
         try:
-            require_vehicle_interface(scenario.vehicle_fmu, scenario.coupling,
-                                      scenario.vehicle_parameters)
+            require_vehicle_interface(scenario.vehicle_fmu, scenario.coupling, scenario.vehicle_parameters)
         except InterfaceError as exc:
             raise CommandError(str(exc)) from None
         fmu_path = Path(scenario.vehicle_fmu)
@@ -310,10 +334,18 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
             sim, u0 = make_simulator(scenario, fmu, source, M, C, K, gravity)
             live = LiveStatePublisher(session, run_id) if session is not None else None
             try:
-                recorder = Recorder(out, scenario=scenario.data, modal=modal,
-                                    versions=versions(fmu_path),
-                                    wheelset_x_m=wheelset_positions_m(params),
-                                    live_port=options.live_port) if out else None
+                recorder = (
+                    Recorder(
+                        out,
+                        scenario=scenario.data,
+                        modal=modal,
+                        versions=versions(fmu_path),
+                        wheelset_x_m=wheelset_positions_m(params),
+                        live_port=options.live_port,
+                    )
+                    if out
+                    else None
+                )
             except RecordingError as exc:
                 raise CommandError(str(exc)) from None
             if out is not None:
@@ -324,8 +356,9 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
             if live is not None:
                 observers.append(live)
             if recorder is not None:
-                observers.append(RecordingObserver(recorder, scenario.run["start_position_m"],
-                                                   scenario.speed_mps))
+                observers.append(
+                    RecordingObserver(recorder, scenario.run["start_position_m"], scenario.speed_mps)
+                )
             book = _Notifier([*observers, progress, *options.observers], result)
             loop_start, loop_cpu_start = time.perf_counter(), time.thread_time()
             try:
@@ -363,8 +396,15 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
     return result
 
 
-def make_simulator(scenario: Scenario, fmu: VehicleFMU, source: Any, M: np.ndarray, C: np.ndarray,
-                   K: np.ndarray, gravity_mps2: float) -> tuple[Algorithm, np.ndarray]:
+def make_simulator(
+    scenario: Scenario,
+    fmu: VehicleFMU,
+    source: Any,
+    M: np.ndarray,
+    C: np.ndarray,
+    K: np.ndarray,
+    gravity_mps2: float,
+) -> tuple[Algorithm, np.ndarray]:
     """The stepping object of the scenario's coupling, initialised in static equilibrium."""
     from orchestrator.monolithic import MonolithicReference
     from track_service.client import TrackServiceError
@@ -374,21 +414,35 @@ def make_simulator(scenario: Scenario, fmu: VehicleFMU, source: Any, M: np.ndarr
     except (EquilibriumError, TrackServiceError) as exc:
         raise CommandError(f"static equilibrium: {exc}") from None
     if scenario.coupling == "monolithic":
-        sim: Algorithm = MonolithicReference(M, C, K, gravity_mps2, source.model, scenario.step_ns,
-                                       scenario.run["substeps"])
+        sim: Algorithm = MonolithicReference(
+            M, C, K, gravity_mps2, source.model, scenario.step_ns, scenario.run["substeps"]
+        )
     else:
-        sim = CoSimulation(fmu, source, scenario.coupling, scenario.step_ns,
-                           scenario.run["iterations_max"], scenario.run["tolerance_N"])
+        sim = CoSimulation(
+            fmu,
+            source,
+            scenario.coupling,
+            scenario.step_ns,
+            scenario.run["iterations_max"],
+            scenario.run["tolerance_N"],
+        )
     sim.initialize(u0)
     return sim, u0
 
 
 def summary_dict(result: RunResult) -> dict[str, Any]:
-    return {"status": result.status, "message": result.message, "steps_done": result.steps_done,
-            "steps_planned": result.steps_planned, "wall_s": result.wall_s, "loop_s": result.loop_s,
-            "recording_s": result.recording_s,
-            "peaks_from_equilibrium": result.peaks, "contact_loss_s": result.contact_loss_s,
-            "indices": result.indices}
+    return {
+        "status": result.status,
+        "message": result.message,
+        "steps_done": result.steps_done,
+        "steps_planned": result.steps_planned,
+        "wall_s": result.wall_s,
+        "loop_s": result.loop_s,
+        "recording_s": result.recording_s,
+        "peaks_from_equilibrium": result.peaks,
+        "contact_loss_s": result.contact_loss_s,
+        "indices": result.indices,
+    }
 
 
 def _verdict(passed: bool | None) -> str:
@@ -409,31 +463,39 @@ def _format_indices(ix: dict[str, Any]) -> list[str]:
     channels = ", ".join(f"{c} {_number(sp[c]['max'])}" for c in names)
     over = [c for c in names if sp[c]["max"] is not None and sp[c]["max"] > sp["limit"]]
     verdict = f"{_verdict(False)}: {', '.join(over)}" if over else _verdict(sp["passed"])
-    lines.append(f"  Sperling W_z max ({sp['window_s']:g} s windows; limit {sp['limit']:g}): "
-                 f"{channels} — {verdict}")
+    lines.append(
+        f"  Sperling W_z max ({sp['window_s']:g} s windows; limit {sp['limit']:g}): {channels} — {verdict}"
+    )
     na = ix["nadal"]
-    lines.append(f"  Nadal Y/Q max {_number(na['max'])} against {na['limit']:.3f} "
-                 f"({na['flange_angle_deg']:g}°, μ {na['friction']:g}): {_verdict(na['passed'])}")
+    lines.append(
+        f"  Nadal Y/Q max {_number(na['max'])} against {na['limit']:.3f} "
+        f"({na['flange_angle_deg']:g}°, μ {na['friction']:g}): {_verdict(na['passed'])}"
+    )
     wu = ix["wheel_unloading"]
-    lines.append(f"  wheel unloading ΔQ/Q max {_number(wu['max'])} against {wu['limit']:g}: "
-                 f"{_verdict(wu['passed'])}")
+    lines.append(
+        f"  wheel unloading ΔQ/Q max {_number(wu['max'])} against {wu['limit']:g}: {_verdict(wu['passed'])}"
+    )
     pr = ix["prudhomme"]
     worst = max((v for v in pr["max_abs_sum_y_N"].values() if v is not None), default=None)
     limit = min(v for v in pr["limit_N"].values() if v is not None) if worst is not None else None
-    lines.append(f"  Prud'homme ΣY max {_number(None if worst is None else abs(worst) / 1e3)} kN against "
-                 f"{_number(None if limit is None else limit / 1e3)} kN: {_verdict(pr['passed'])}")
+    lines.append(
+        f"  Prud'homme ΣY max {_number(None if worst is None else abs(worst) / 1e3)} kN against "
+        f"{_number(None if limit is None else limit / 1e3)} kN: {_verdict(pr['passed'])}"
+    )
     return lines
 
 
 def format_summary(result: RunResult) -> str:
     s = result.scenario
     sim_s = result.steps_done * s.step_ns * 1e-9
-    lines = [f"{s.name}: {s.run['speed_kmh']:g} km/h over {s.run['track_length_m']:g} m, "
-             f"coupling {s.coupling}, H = {s.run['communication_step_s'] * 1e3:g} ms "
-             f"x {s.run['substeps']} substeps",
-             f"{result.status}: {result.steps_done} of {result.steps_planned} steps "
-             f"({sim_s:.3f} s simulated) in {result.wall_s:.2f} s wall "
-             f"({sim_s / max(result.wall_s, 1e-9):.1f}x real time)"]
+    lines = [
+        f"{s.name}: {s.run['speed_kmh']:g} km/h over {s.run['track_length_m']:g} m, "
+        f"coupling {s.coupling}, H = {s.run['communication_step_s'] * 1e3:g} ms "
+        f"x {s.run['substeps']} substeps",
+        f"{result.status}: {result.steps_done} of {result.steps_planned} steps "
+        f"({sim_s:.3f} s simulated) in {result.wall_s:.2f} s wall "
+        f"({sim_s / max(result.wall_s, 1e-9):.1f}x real time)",
+    ]
     if result.message:
         lines.append(result.message)
     lines.append("peak response from static equilibrium:")

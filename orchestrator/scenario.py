@@ -29,6 +29,7 @@ DEFAULT_LEAD_IN_M = 10.0
 KMH_TO_MPS = 1.0 / 3.6
 DEFAULT_SCENARIO = "default"
 
+
 class ScenarioError(ValueError):
     """A scenario is invalid; the message names the key."""
 
@@ -103,7 +104,8 @@ def _read_source(name_or_path: str) -> tuple[dict[str, Any], str]:
         if not resource.is_file():
             raise ScenarioError(
                 f"no packaged scenario '{name_or_path}' and no such file; packaged scenarios: "
-                + ", ".join(packaged_scenarios()))
+                + ", ".join(packaged_scenarios())
+            )
         text, source, default_name = resource.read_text(), name_or_path, name_or_path
     try:
         data = tomllib.loads(text)
@@ -146,8 +148,9 @@ def _vehicle_checks(vehicle: Mapping[str, Any]) -> None:
     for name in vehicle["parameters"]:
         if not fmu and name not in PARAMETER_NAMES:
             hint = " (the FMU's substeps is run.substeps)" if name == SUBSTEPS_NAME else ""
-            raise ScenarioError(f'vehicle.parameters."{name}": the vehicle FMU has no parameter '
-                                f"'{name}'{hint}")
+            raise ScenarioError(
+                f"vehicle.parameters.\"{name}\": the vehicle FMU has no parameter '{name}'{hint}"
+            )
 
 
 def _check_track_and_contact(scenario: Scenario) -> None:
@@ -176,7 +179,8 @@ def validate(data: Mapping[str, Any], source: str) -> Scenario:
     if abs(step_ns - round(step_ns)) > 1e-6:
         raise ScenarioError(
             f"run.communication_step_s must be a whole number of nanoseconds, got "
-            f"{resolved['run']['communication_step_s']!r}")
+            f"{resolved['run']['communication_step_s']!r}"
+        )
     _vehicle_checks(resolved["vehicle"])
     scenario = Scenario(resolved, source)
     _check_track_and_contact(scenario)

@@ -48,8 +48,7 @@ def wz_classic(peak_accel_mps2: float, f_hz: float, direction: Direction = "vert
     return 0.896 * (a_cm**3 * classic_weighting_F(f_hz, direction) / f_hz) ** 0.1
 
 
-def wz_harmonic_spectral(peak_accel_mps2: float, f_hz: float,
-                         direction: Direction = "vertical") -> float:
+def wz_harmonic_spectral(peak_accel_mps2: float, f_hz: float, direction: Direction = "vertical") -> float:
     """The spectral form evaluated exactly for one harmonic: [B²(f) · a²]^(1/6.67)."""
     b = float(weighting(f_hz, direction))
     return (b * b * (peak_accel_mps2 * CM_PER_M) ** 2) ** EXPONENT
@@ -63,8 +62,13 @@ class SpectralWz:
     product. The mean is removed first (a constant acceleration is not ride vibration).
     """
 
-    def __init__(self, n_samples: int, dt_s: float, direction: Direction = "vertical",
-                 band_hz: tuple[float, float] = (0.5, 30.0)) -> None:
+    def __init__(
+        self,
+        n_samples: int,
+        dt_s: float,
+        direction: Direction = "vertical",
+        band_hz: tuple[float, float] = (0.5, 30.0),
+    ) -> None:
         if n_samples < 8:
             raise ValueError(f"a Sperling block needs at least 8 samples, got {n_samples}")
         self.n_samples = n_samples
@@ -75,8 +79,9 @@ class SpectralWz:
         # one-sided density G_k = 2 |X_k|² dt / Σw² (bins other than DC and Nyquist);
         # W_z² integrand B² · 2G · df, accelerations converted to cm/s²
         scale = 2.0 * dt_s / float(np.sum(self.window**2)) * 2.0 * df * CM_PER_M**2
-        self._weights = np.where(in_band, weighting(np.where(freqs > 0, freqs, 1.0), direction) ** 2,
-                                 0.0) * scale
+        self._weights = (
+            np.where(in_band, weighting(np.where(freqs > 0, freqs, 1.0), direction) ** 2, 0.0) * scale
+        )
         if n_samples % 2 == 0:
             self._weights[-1] *= 0.5  # the Nyquist bin has no mirror image to fold in
 

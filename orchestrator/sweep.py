@@ -33,8 +33,11 @@ CONNECT_TIMEOUT_S = 30.0
 WORKERS_TIMEOUT_S = 120.0  # a remote cluster with no worker: say so instead of waiting forever
 # no dashboard, and the scheduler's HTTP endpoint on a free port: a second cluster on this host
 # (another sweep, a test's) would otherwise warn that 8787 is taken
-LOCAL_CLUSTER_QUIET: dict[str, Any] = {"dashboard_address": None, "silence_logs": logging.ERROR,
-                                       "scheduler_kwargs": {"dashboard_address": ":0"}}
+LOCAL_CLUSTER_QUIET: dict[str, Any] = {
+    "dashboard_address": None,
+    "silence_logs": logging.ERROR,
+    "scheduler_kwargs": {"dashboard_address": ":0"},
+}
 
 
 @dataclass
@@ -87,14 +90,18 @@ def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
             try:
                 client.wait_for_workers(1, timeout=WORKERS_TIMEOUT_S)
             except TimeoutError:
-                raise CommandError(f"the Dask scheduler at {scheduler} has no worker after "
-                                   f"{WORKERS_TIMEOUT_S:g} s") from None
+                raise CommandError(
+                    f"the Dask scheduler at {scheduler} has no worker after {WORKERS_TIMEOUT_S:g} s"
+                ) from None
             yield client
         return
     # processes, one thread each: a case holds the GIL in its step loop
-    with (LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                       **LOCAL_CLUSTER_QUIET) as cluster,
-          Client(cluster) as client):
+    with (
+        LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, **LOCAL_CLUSTER_QUIET
+        ) as cluster,
+        Client(cluster) as client,
+    ):
         yield client
 
 
@@ -108,16 +115,22 @@ def _previous_rows(spec: SweepSpec, out_dir: Path, force: bool) -> dict[str, dic
     except (OSError, ValueError):
         previous = None
     if previous != spec.identity():
-        raise CommandError(f"{out_dir} holds the results of a different sweep ({spec_path} differs "
-                           "in scenario, [set] or transport); choose another --out, or --force to "
-                           "run every case again there")
+        raise CommandError(
+            f"{out_dir} holds the results of a different sweep ({spec_path} differs "
+            "in scenario, [set] or transport); choose another --out, or --force to "
+            "run every case again there"
+        )
     return read_rows(out_dir / RESULTS_NAME)
 
 
 def _write_spec(spec: SweepSpec, out_dir: Path) -> None:
-    data = {"identity": spec.identity(), "source": spec.source, "name": spec.name,
-            "grid": {k: [str(v) for v in values] for k, values in spec.grid.items()},
-            "cases": len(spec.cases)}
+    data = {
+        "identity": spec.identity(),
+        "source": spec.source,
+        "name": spec.name,
+        "grid": {k: [str(v) for v in values] for k, values in spec.grid.items()},
+        "cases": len(spec.cases),
+    }
     (out_dir / SPEC_NAME).write_text(json.dumps(data, indent=2) + "\n")
 
 
@@ -133,8 +146,16 @@ def _progress_line(done: int, failed: int, total: int, case: Case, row: Mapping[
     return line
 
 
-def _run_cases(spec: SweepSpec, todo: list[Case], out_dir: Path, rows: dict[str, dict[str, str]],
-               header: list[str], options: SweepOptions, report: SweepReport, log: TextIO) -> None:
+def _run_cases(
+    spec: SweepSpec,
+    todo: list[Case],
+    out_dir: Path,
+    rows: dict[str, dict[str, str]],
+    header: list[str],
+    options: SweepOptions,
+    report: SweepReport,
+    log: TextIO,
+) -> None:
     from distributed import as_completed
 
     results = out_dir / RESULTS_NAME
@@ -142,15 +163,25 @@ def _run_cases(spec: SweepSpec, todo: list[Case], out_dir: Path, rows: dict[str,
     with dask_client(options.scheduler, workers) as client:
         report.workers = len(client.nthreads())
         where = options.scheduler or "a local cluster"
-        print(f"sweep {spec.name}: {len(todo)} cases to run on {report.workers} workers "
-              f"({where}), {report.skipped} done before", file=log, flush=True)
+        print(
+            f"sweep {spec.name}: {len(todo)} cases to run on {report.workers} workers "
+            f"({where}), {report.skipped} done before",
+            file=log,
+            flush=True,
+        )
         tag = uuid.uuid4().hex[:8]
         futures = {}
         for case in todo:
-            task = CaseTask(case.id, spec.scenario, case.overrides,
-                            str((out_dir / f"{case.id}.mcap").resolve()), spec.transport)
-            futures[client.submit(run_case, task, key=f"{spec.name}-{case.id}-{tag}",
-                                  pure=False, retries=0)] = case
+            task = CaseTask(
+                case.id,
+                spec.scenario,
+                case.overrides,
+                str((out_dir / f"{case.id}.mcap").resolve()),
+                spec.transport,
+            )
+            futures[
+                client.submit(run_case, task, key=f"{spec.name}-{case.id}-{tag}", pure=False, retries=0)
+            ] = case
         finished = 0
         try:
             for future in as_completed(futures):
@@ -166,13 +197,20 @@ def _run_cases(spec: SweepSpec, todo: list[Case], out_dir: Path, rows: dict[str,
                     report.completed += 1
                 else:
                     report.failed += 1
-                print(_progress_line(finished, report.failed, len(todo), case, rows[case.id]),
-                      file=log, flush=True)
+                print(
+                    _progress_line(finished, report.failed, len(todo), case, rows[case.id]),
+                    file=log,
+                    flush=True,
+                )
         except KeyboardInterrupt:
             for future in futures:
                 future.cancel()
-            print(f"sweep {spec.name}: interrupted after {finished} of {len(todo)} cases; the same "
-                  "command again runs the rest", file=log, flush=True)
+            print(
+                f"sweep {spec.name}: interrupted after {finished} of {len(todo)} cases; the same "
+                "command again runs the rest",
+                file=log,
+                flush=True,
+            )
             raise
 
 
@@ -190,8 +228,9 @@ def run_sweep(options: SweepOptions) -> SweepReport:
     log = options.log or sys.stderr
     started = time.perf_counter()
     if options.workers is not None and options.scheduler:
-        raise CommandError("--workers sizes the local cluster; the cluster of --scheduler has "
-                           "its own workers")
+        raise CommandError(
+            "--workers sizes the local cluster; the cluster of --scheduler has its own workers"
+        )
     if options.workers is not None and options.workers < 1:
         raise CommandError(f"--workers must be at least 1, got {options.workers}")
     try:
@@ -226,9 +265,13 @@ def run_sweep(options: SweepOptions) -> SweepReport:
 
         report.plots = plot_amplitudes(lines, out_dir, spec.name)
     report.wall_s = time.perf_counter() - started
-    print(f"sweep {spec.name}: {len(spec.cases)} cases: {report.completed} completed "
-          f"({report.skipped} of them done before), {report.failed} failed, in "
-          f"{report.wall_s:.1f} s", file=log, flush=True)
+    print(
+        f"sweep {spec.name}: {len(spec.cases)} cases: {report.completed} completed "
+        f"({report.skipped} of them done before), {report.failed} failed, in "
+        f"{report.wall_s:.1f} s",
+        file=log,
+        flush=True,
+    )
     return report
 
 

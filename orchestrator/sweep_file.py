@@ -65,8 +65,11 @@ class SweepSpec:
 
     def identity(self) -> dict[str, Any]:
         """What makes two sweeps' results interchangeable (the grid is checked case by case)."""
-        return {"scenario": self.scenario, "transport": self.transport,
-                "set": {k: format_value(v) for k, v in self.fixed.items()}}
+        return {
+            "scenario": self.scenario,
+            "transport": self.transport,
+            "set": {k: format_value(v) for k, v in self.fixed.items()},
+        }
 
 
 def format_value(value: Any) -> str:
@@ -104,7 +107,7 @@ def _key_path(key: str) -> list[str]:
         return [key]
     path = []
     while isinstance(parsed, dict) and len(parsed) == 1:
-        (part, parsed), = parsed.items()
+        ((part, parsed),) = parsed.items()
         path.append(part)
     return path
 
@@ -142,8 +145,10 @@ def _read(name_or_path: str) -> tuple[dict[str, Any], str, Path | None, str]:
     else:
         resource = resources.files("orchestrator") / "sweeps" / f"{name_or_path}.toml"
         if not resource.is_file():
-            raise SweepError(f"no packaged sweep '{name_or_path}' and no such file; packaged "
-                             "sweeps: " + ", ".join(packaged_sweeps()))
+            raise SweepError(
+                f"no packaged sweep '{name_or_path}' and no such file; packaged "
+                "sweeps: " + ", ".join(packaged_sweeps())
+            )
         text, source, base, default_name = resource.read_text(), name_or_path, None, name_or_path
     try:
         data = tomllib.loads(text)
@@ -162,12 +167,12 @@ def _scenario_ref(value: str, base: Path | None) -> str:
 def _check_keys(keys: list[str], section: str) -> None:
     for key in keys:
         if key == RESERVED_PREFIX or key.startswith(RESERVED_PREFIX + "."):
-            raise SweepError(f"{section}.{key}: the sweep records every case to "
-                             "DIR/<case>.mcap; output keys cannot be set")
+            raise SweepError(
+                f"{section}.{key}: the sweep records every case to DIR/<case>.mcap; output keys cannot be set"
+            )
 
 
-def parse_sweep(data: Mapping[str, Any], source: str, base: Path | None,
-                default_name: str) -> SweepSpec:
+def parse_sweep(data: Mapping[str, Any], source: str, base: Path | None, default_name: str) -> SweepSpec:
     """Check `data` against orchestrator/schemas/sweep.schema.json, then what a schema cannot say
     about the scenario keys in [set] and [grid] (their values are checked case by case)."""
     from track_service.schema import check, document, resolve
@@ -191,11 +196,18 @@ def parse_sweep(data: Mapping[str, Any], source: str, base: Path | None,
     if isinstance(fixed.get("vehicle.fmu"), str):
         fixed["vehicle.fmu"] = _relative_to(fixed["vehicle.fmu"], base)
     if "vehicle.fmu" in grid:
-        grid["vehicle.fmu"] = [_relative_to(v, base) if isinstance(v, str) else v
-                               for v in grid["vehicle.fmu"]]
-    spec = SweepSpec(name=data["name"], source=source, scenario=_scenario_ref(data["scenario"], base),
-                     transport=data["transport"], fixed=fixed, grid=grid,
-                     description=data["description"])
+        grid["vehicle.fmu"] = [
+            _relative_to(v, base) if isinstance(v, str) else v for v in grid["vehicle.fmu"]
+        ]
+    spec = SweepSpec(
+        name=data["name"],
+        source=source,
+        scenario=_scenario_ref(data["scenario"], base),
+        transport=data["transport"],
+        fixed=fixed,
+        grid=grid,
+        description=data["description"],
+    )
     spec.cases.extend(make_cases(spec))
     return spec
 
@@ -212,9 +224,14 @@ def make_cases(spec: SweepSpec) -> list[Case]:
     combos = list(itertools.product(*(spec.grid[k] for k in keys)))
     width = max(4, len(str(len(combos) - 1)))
     fixed = tuple(f"{k}={toml_value(v)}" for k, v in spec.fixed.items())
-    return [Case(f"case-{i:0{width}d}", dict(zip(keys, combo, strict=True)),
-                 fixed + tuple(f"{k}={toml_value(v)}" for k, v in zip(keys, combo, strict=True)))
-            for i, combo in enumerate(combos)]
+    return [
+        Case(
+            f"case-{i:0{width}d}",
+            dict(zip(keys, combo, strict=True)),
+            fixed + tuple(f"{k}={toml_value(v)}" for k, v in zip(keys, combo, strict=True)),
+        )
+        for i, combo in enumerate(combos)
+    ]
 
 
 def load_sweep(name_or_path: str) -> SweepSpec:

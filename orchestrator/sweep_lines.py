@@ -50,8 +50,9 @@ def _number(text: str | None) -> float:
         return math.nan
 
 
-def speed_lines(spec: SweepSpec, rows: Mapping[str, Mapping[str, str]],
-                scenarios: Mapping[str, Scenario]) -> list[Line]:
+def speed_lines(
+    spec: SweepSpec, rows: Mapping[str, Mapping[str, str]], scenarios: Mapping[str, Scenario]
+) -> list[Line]:
     """The lines of a sweep over `run.speed_kmh` (none when speed is not a grid key)."""
     if SPEED_KEY not in spec.grid:
         return []
@@ -65,21 +66,36 @@ def speed_lines(spec: SweepSpec, rows: Mapping[str, Mapping[str, str]],
         cases = sorted(cases, key=lambda c: float(c.values[SPEED_KEY]))
         done = [rows.get(c.id, {}) for c in cases]
         ok = [r.get("status") == "completed" for r in done]
-        amplitude = {d: np.array([_number(r.get(f"{d}.amplitude")) if good else math.nan
-                                  for r, good in zip(done, ok, strict=True)]) for d in dofs}
+        amplitude = {
+            d: np.array(
+                [
+                    _number(r.get(f"{d}.amplitude")) if good else math.nan
+                    for r, good in zip(done, ok, strict=True)
+                ]
+            )
+            for d in dofs
+        }
         scenario = scenarios[cases[0].id]
         wavelengths = scenario_wavelengths_m(scenario)
-        label = ", ".join(f"{k.rsplit('.', 1)[-1]} {v}"
-                          for k, v in zip(others, values, strict=True)) or spec.name
-        lines.append(Line(label, np.array([float(c.values[SPEED_KEY]) for c in cases]), amplitude,
-                          wavelengths, [cs for w in wavelengths for cs in critical_speeds(scenario, w)]))
+        label = (
+            ", ".join(f"{k.rsplit('.', 1)[-1]} {v}" for k, v in zip(others, values, strict=True)) or spec.name
+        )
+        lines.append(
+            Line(
+                label,
+                np.array([float(c.values[SPEED_KEY]) for c in cases]),
+                amplitude,
+                wavelengths,
+                [cs for w in wavelengths for cs in critical_speeds(scenario, w)],
+            )
+        )
     return lines
 
 
 def _fit_peak(x: np.ndarray, y: np.ndarray, i: int) -> float:
     """Vertex of the parabola through the three points around a grid maximum (in log y)."""
-    ly = np.log(y[i - 1:i + 2])
-    coeffs = np.polyfit(x[i - 1:i + 2], ly, 2)
+    ly = np.log(y[i - 1 : i + 2])
+    coeffs = np.polyfit(x[i - 1 : i + 2], ly, 2)
     if coeffs[0] >= 0:
         return float(x[i])
     return float(np.clip(-coeffs[1] / (2 * coeffs[0]), x[i - 1], x[i + 1]))
@@ -105,13 +121,19 @@ def peaks(y: np.ndarray, floor: float) -> list[int]:
     top = float(np.max(y)) if len(y) else 0.0
     if top < max(floor, EXCITED_FLOOR):
         return []
-    return [i for i in range(1, len(y) - 1)
-            if y[i] > y[i - 1] and y[i] >= y[i + 1] and y[i] >= PEAK_SHARE * top
-            and _prominence(y, i) >= PEAK_SHARE * y[i]]
+    return [
+        i
+        for i in range(1, len(y) - 1)
+        if y[i] > y[i - 1]
+        and y[i] >= y[i + 1]
+        and y[i] >= PEAK_SHARE * top
+        and _prominence(y, i) >= PEAK_SHARE * y[i]
+    ]
 
 
-def _nearest(critical: Sequence[CriticalSpeed], analysis: str, body: str, dof: str,
-             speed_kmh: float) -> CriticalSpeed | None:
+def _nearest(
+    critical: Sequence[CriticalSpeed], analysis: str, body: str, dof: str, speed_kmh: float
+) -> CriticalSpeed | None:
     candidates = [c for c in critical if c.analysis == analysis and c.concerns(body, dof)]
     return min(candidates, key=lambda c: abs(c.speed_kmh - speed_kmh), default=None)
 
@@ -120,17 +142,22 @@ def resonances(lines: Sequence[Line]) -> list[dict[str, Any]]:
     """Every peak of every shown DOF on every line, with the nearest critical speeds."""
     out = []
     for line in lines:
-        scale = max((float(np.nanmax(y)) for y in line.amplitude.values() if np.isfinite(y).any()),
-                    default=0.0)
+        scale = max(
+            (float(np.nanmax(y)) for y in line.amplitude.values() if np.isfinite(y).any()), default=0.0
+        )
         for name, y_all in line.amplitude.items():
             body, dof = name.split(".")
             good = np.isfinite(y_all)  # failed cases leave gaps; the peaks are sought across them
             x, y = line.speeds_kmh[good], y_all[good]
             for i in peaks(y, NOT_EXCITED_SHARE * scale):
                 fit = _fit_peak(x, y, i)
-                row: dict[str, Any] = {"line": line.label, "dof": name,
-                                       "peak_speed_kmh": float(x[i]),
-                                       "fitted_peak_speed_kmh": fit, "amplitude": float(y[i])}
+                row: dict[str, Any] = {
+                    "line": line.label,
+                    "dof": name,
+                    "peak_speed_kmh": float(x[i]),
+                    "fitted_peak_speed_kmh": fit,
+                    "amplitude": float(y[i]),
+                }
                 for analysis in ("on-track", "free"):
                     near = _nearest(line.critical, analysis, body, dof, fit)
                     row[f"nearest_{analysis}_mode"] = near.label if near else ""
@@ -142,13 +169,20 @@ def resonances(lines: Sequence[Line]) -> list[dict[str, Any]]:
 def format_resonances(rows: Sequence[Mapping[str, Any]]) -> str:
     if not rows:
         return ""
-    lines = ["resonance peaks (local maxima of the amplitude against speed; T = on-track mode, "
-             "F = free-vehicle mode, nearest critical speed of a mode with this dominant DOF):"]
+    lines = [
+        "resonance peaks (local maxima of the amplitude against speed; T = on-track mode, "
+        "F = free-vehicle mode, nearest critical speed of a mode with this dominant DOF):"
+    ]
     for r in rows:
         unit = "mm" if r["dof"].endswith((".z", ".y")) else "mrad"
-        near = "  ".join(f"{r[f'nearest_{a}_mode']} {r[f'nearest_{a}_speed_kmh']:.1f}"
-                         for a in ("on-track", "free") if r[f"nearest_{a}_mode"])
-        lines.append(f"  {r['line']:<24} {r['dof']:<16} {r['peak_speed_kmh']:6.1f} km/h "
-                     f"(fit {r['fitted_peak_speed_kmh']:6.1f})  {r['amplitude'] * 1e3:9.4f} {unit}"
-                     f"  {near}")
+        near = "  ".join(
+            f"{r[f'nearest_{a}_mode']} {r[f'nearest_{a}_speed_kmh']:.1f}"
+            for a in ("on-track", "free")
+            if r[f"nearest_{a}_mode"]
+        )
+        lines.append(
+            f"  {r['line']:<24} {r['dof']:<16} {r['peak_speed_kmh']:6.1f} km/h "
+            f"(fit {r['fitted_peak_speed_kmh']:6.1f})  {r['amplitude'] * 1e3:9.4f} {unit}"
+            f"  {near}"
+        )
     return "\n".join(lines)

@@ -31,8 +31,10 @@ class CriticalSpeed:
         """True when one of the mode's dominant DOFs is `dof` of this kind of body (bogie1 and
         bogie2 are both 'bogie': a mode names the bodies that carry its energy)."""
         kind = _BODY_NUMBER.sub("", body)
-        return any(_BODY_NUMBER.sub("", d.split(".")[0]) == kind and d.split(".")[1] == dof
-                   for d in self.dominant_dofs)
+        return any(
+            _BODY_NUMBER.sub("", d.split(".")[0]) == kind and d.split(".")[1] == dof
+            for d in self.dominant_dofs
+        )
 
     @property
     def label(self) -> str:
@@ -53,16 +55,16 @@ def scenario_wavelengths_m(scenario: Scenario) -> list[float]:
 
 
 @functools.lru_cache(maxsize=32)
-def _analyses(parameters: tuple[tuple[str, float], ...], fmu_path: str | None,
-              wavelength_m: float) -> tuple[Any, Any]:
+def _analyses(
+    parameters: tuple[tuple[str, float], ...], fmu_path: str | None, wavelength_m: float
+) -> tuple[Any, Any]:
     from orchestrator.modal_command import on_track_stiffness
     from vehicle_fmu.modal import fmu_matrices, modal_analysis
 
     params = dict(parameters)
     M, C, K = fmu_matrices(params, fmu_path)
     K_track, _ = on_track_stiffness(M, K, params.get("gravity", DEFAULT_GRAVITY_MPS2))
-    return (modal_analysis(M, C, K, (wavelength_m,)),
-            modal_analysis(M, C, K_track, (wavelength_m,)))
+    return (modal_analysis(M, C, K, (wavelength_m,)), modal_analysis(M, C, K_track, (wavelength_m,)))
 
 
 def critical_speeds(scenario: Scenario, wavelength_m: float) -> list[CriticalSpeed]:
@@ -70,6 +72,9 @@ def critical_speeds(scenario: Scenario, wavelength_m: float) -> list[CriticalSpe
     parameters = tuple(sorted(scenario.vehicle_parameters.items()))
     free, track = _analyses(parameters, scenario.vehicle_fmu or None, wavelength_m)
     key = next(iter(free.modes[0].critical_speed_kmh))
-    return [CriticalSpeed(analysis, m.n, m.critical_speed_kmh[key], m.f_d, tuple(m.dominant_dofs))
-            for analysis, result in (("free", free), ("on-track", track))
-            for m in result.modes if m.displacement_peak]
+    return [
+        CriticalSpeed(analysis, m.n, m.critical_speed_kmh[key], m.f_d, tuple(m.dominant_dofs))
+        for analysis, result in (("free", free), ("on-track", track))
+        for m in result.modes
+        if m.displacement_peak
+    ]

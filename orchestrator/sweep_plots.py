@@ -32,21 +32,32 @@ def _panel(ax: Axes, lines: Sequence[Line], body: str, dof: str) -> None:
 
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     name = f"{body}.{dof}"
-    top = max((float(np.nanmax(ln.amplitude[name])) for ln in lines
-               if np.isfinite(ln.amplitude[name]).any()), default=0.0)
+    top = max(
+        (float(np.nanmax(ln.amplitude[name])) for ln in lines if np.isfinite(ln.amplitude[name]).any()),
+        default=0.0,
+    )
     lo = min(float(ln.speeds_kmh.min()) for ln in lines)
     hi = max(float(ln.speeds_kmh.max()) for ln in lines)
     for k, line in enumerate(lines):
         colour = colours[k % len(colours)]
-        ax.plot(line.speeds_kmh, line.amplitude[name] * 1e3, "o-", ms=3, color=colour,
-                label=line.label)
+        ax.plot(line.speeds_kmh, line.amplitude[name] * 1e3, "o-", ms=3, color=colour, label=line.label)
         text_at = blended_transform_factory(ax.transData, ax.transAxes)
         for cs in line.critical:
             if cs.concerns(body, dof) and lo <= cs.speed_kmh <= hi:
-                ax.axvline(cs.speed_kmh, color=colour, lw=1, alpha=0.8,
-                           ls="--" if cs.analysis == "free" else ":")
-                ax.text(cs.speed_kmh, 0.98, f" {cs.label}", transform=text_at, rotation=90,
-                        va="top", ha="right", fontsize=7, color=colour)
+                ax.axvline(
+                    cs.speed_kmh, color=colour, lw=1, alpha=0.8, ls="--" if cs.analysis == "free" else ":"
+                )
+                ax.text(
+                    cs.speed_kmh,
+                    0.98,
+                    f" {cs.label}",
+                    transform=text_at,
+                    rotation=90,
+                    va="top",
+                    ha="right",
+                    fontsize=7,
+                    color=colour,
+                )
     ax.set_title(f"{body} {dof}")
     ax.set_xlabel("speed km/h")
     ax.set_ylabel(f"amplitude {_unit(dof)}")
@@ -73,8 +84,10 @@ def plot_amplitudes(lines: Sequence[Line], out_dir: Path, title: str) -> list[Pa
             _panel(ax, lines, body, dof)
         handles, labels = axes[0][0].get_legend_handles_labels()
         handles += [Line2D([], [], color="k", ls="--", lw=1), Line2D([], [], color="k", ls=":", lw=1)]
-        labels += ["free vehicle critical speed (F: Table 4 mode)",
-                   "on-track critical speed (T: mode with contact)"]
+        labels += [
+            "free vehicle critical speed (F: Table 4 mode)",
+            "on-track critical speed (T: mode with contact)",
+        ]
         fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=8)
         fig.suptitle(f"{title}: {body}, half peak-to-peak over the last third of each run")
         fig.tight_layout(rect=(0, 0.1, 1, 0.95))

@@ -22,9 +22,16 @@ EXTRA_COLUMNS = ("steps_done", "steps_planned", "contact_loss_s", "wall_s", "rec
 
 
 def columns(spec: SweepSpec) -> list[str]:
-    return ["case", "status", "error", *spec.grid,
-            *(f"{name}.amplitude" for name in DOF_NAMES), *(f"{name}.peak" for name in DOF_NAMES),
-            *INDEX_COLUMNS, *EXTRA_COLUMNS]
+    return [
+        "case",
+        "status",
+        "error",
+        *spec.grid,
+        *(f"{name}.amplitude" for name in DOF_NAMES),
+        *(f"{name}.peak" for name in DOF_NAMES),
+        *INDEX_COLUMNS,
+        *EXTRA_COLUMNS,
+    ]
 
 
 def case_row(case: Case, result: Mapping[str, Any]) -> dict[str, str]:

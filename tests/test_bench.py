@@ -8,15 +8,18 @@ import sys
 
 import pytest
 
-ROWS = ["monolithic", "in-process", "zenoh-one-process", "zenoh-two-process", "fmpy-simulate_fmu",
-        "libcosim"]
+ROWS = ["monolithic", "in-process", "zenoh-one-process", "zenoh-two-process", "fmpy-simulate_fmu", "libcosim"]
 
 
 @pytest.mark.slow
 @pytest.mark.integration
 def test_bench_json_has_every_row_and_the_rows_agree_with_the_reference() -> None:
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "bench", "--json", "--set",
-                           "run.track_length_m=3"], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "orchestrator.cli", "bench", "--json", "--set", "run.track_length_m=3"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout)
     assert [r["name"] for r in out["rows"]] == ROWS
@@ -31,10 +34,12 @@ def test_bench_json_has_every_row_and_the_rows_agree_with_the_reference() -> Non
     assert rows["in-process"]["max_rel_error"] == rows["zenoh-two-process"]["max_rel_error"]
     assert out["zenoh_rtt_us"] > 0 and out["fmu_step_us"] > 0
     assert len(out["recording_overhead_walls"]["with"]) == len(out["recording_overhead_walls"]["without"])
-    assert {t["target"] for t in out["targets"]} >= {"zenoh-two-process real-time factor >= 10",
-                                                    "recording adds <= 10 % to the two-process wall time",
-                                                    "recording CPU <= 40 µs per step",
-                                                    "orchestrator's FMU step <= 2 x the raw-call floor"}
+    assert {t["target"] for t in out["targets"]} >= {
+        "zenoh-two-process real-time factor >= 10",
+        "recording adds <= 10 % to the two-process wall time",
+        "recording CPU <= 40 µs per step",
+        "orchestrator's FMU step <= 2 x the raw-call floor",
+    }
     cpu = out["recording_cpu_s"]  # the stepping thread's CPU, in-process runs with and without
     assert len(cpu["with"]) == len(cpu["without"]) and min(cpu["with"] + cpu["without"]) > 0
     assert out["orchestrator_fmu_step_us"] > 0  # read back from the recording's /cosim/step

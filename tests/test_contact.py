@@ -47,10 +47,12 @@ def random_state(rng: np.random.Generator, model: ContactModel) -> tuple[np.ndar
     return q, qd
 
 
-def fd_jacobians(model: ContactModel, q: np.ndarray, qd: np.ndarray, yaw: np.ndarray, speed: float
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def fd_jacobians(
+    model: ContactModel, q: np.ndarray, qd: np.ndarray, yaw: np.ndarray, speed: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Central differences of the generalised forces; a yaw-rate perturbation moves the absolute
     yaw rate too (it is the same DOF velocity)."""
+
     def force(dq: np.ndarray, dv: np.ndarray) -> np.ndarray:
         return model.evaluate(q + dq, qd + dv, yaw + dv[:, 3], speed).generalized_force
 
@@ -111,12 +113,15 @@ def test_jacobians_through_the_track_model_on_an_irregular_track() -> None:
         e = np.zeros((4, 4))
         e[:, j] = hq
         fd = (force(e, 0 * e) - force(-e, 0 * e)) / (2 * hq)
-        assert np.all(np.abs(r.stiffness_jacobian[:, :, j] - fd)
-                      <= 2e-5 * np.abs(r.stiffness_jacobian).max(axis=2) + 1e-6)
+        assert np.all(
+            np.abs(r.stiffness_jacobian[:, :, j] - fd)
+            <= 2e-5 * np.abs(r.stiffness_jacobian).max(axis=2) + 1e-6
+        )
         e[:, j] = hv
         fd = (force(0 * e, e) - force(0 * e, -e)) / (2 * hv)
-        assert np.all(np.abs(r.damping_jacobian[:, :, j] - fd)
-                      <= 2e-5 * np.abs(r.damping_jacobian).max(axis=2) + 1e-6)
+        assert np.all(
+            np.abs(r.damping_jacobian[:, :, j] - fd) <= 2e-5 * np.abs(r.damping_jacobian).max(axis=2) + 1e-6
+        )
 
 
 def test_contact_loss_gives_no_force_and_says_so() -> None:
@@ -130,8 +135,15 @@ def test_contact_loss_gives_no_force_and_says_so() -> None:
     assert np.array_equal(c.in_contact[1], [False, True])
     assert c.in_contact[2:].all()
     lifted = ~c.in_contact
-    for name in ("normal_force_N", "longitudinal_force_N", "lateral_force_N", "spin_moment_Nm",
-                 "semi_axis_a_m", "semi_axis_b_m", "saturation"):
+    for name in (
+        "normal_force_N",
+        "longitudinal_force_N",
+        "lateral_force_N",
+        "spin_moment_Nm",
+        "semi_axis_a_m",
+        "semi_axis_b_m",
+        "saturation",
+    ):
         assert np.all(getattr(c, name)[lifted] == 0.0), name
     assert np.all(c.generalized_force[0] == 0.0)
     assert np.all(c.stiffness_jacobian[0] == 0.0) and np.all(c.damping_jacobian[0] == 0.0)
@@ -181,8 +193,11 @@ def test_creep_forces_only_dissipate() -> None:
     for _ in range(20):
         q, qd = random_state(rng, model)
         c = model.evaluate(q, qd, qd[:, 3], 10.0)
-        power = (c.longitudinal_force_N * c.creepage_longitudinal + c.lateral_force_N * c.creepage_lateral
-                 + c.spin_moment_Nm * c.creepage_spin_per_m)
+        power = (
+            c.longitudinal_force_N * c.creepage_longitudinal
+            + c.lateral_force_N * c.creepage_lateral
+            + c.spin_moment_Nm * c.creepage_spin_per_m
+        )
         assert np.all(power <= 1e-12)
 
 
@@ -197,8 +212,13 @@ def test_creep_forces_are_kalkers_law_saturated_as_shen_hedrick_elkins() -> None
     h = hertz_contact(c.normal_force_N, shape_for(PARAMS))
     f = creep_coefficients(h.semi_axis_a_m, h.semi_axis_b_m, PARAMS.shear_modulus_Pa, PARAMS.poisson_ratio)
     xi_x, xi_y, spin = c.creepage_longitudinal, c.creepage_lateral, c.creepage_spin_per_m
-    s = saturate(-f.f11 * xi_x, -f.f22 * xi_y - f.f23 * spin, f.f23 * xi_y - f.f33 * spin,
-                 c.normal_force_N, PARAMS.friction_coefficient)
+    s = saturate(
+        -f.f11 * xi_x,
+        -f.f22 * xi_y - f.f23 * spin,
+        f.f23 * xi_y - f.f33 * spin,
+        c.normal_force_N,
+        PARAMS.friction_coefficient,
+    )
     assert np.allclose(c.semi_axis_a_m, h.semi_axis_a_m, rtol=1e-12)
     assert np.allclose(c.longitudinal_force_N, s.longitudinal_N, rtol=1e-9)
     assert np.allclose(c.lateral_force_N, s.lateral_N, rtol=1e-9)
@@ -290,10 +310,21 @@ def test_forces_depend_on_the_motion_relative_to_the_rails() -> None:
             # along a curved alignment the curving creep needs the absolute yaw rate
             want = flat.evaluate_relative(dq, dv, dv[:, 3] + rate[:, 3] if curving else None)
             assert not curving or np.abs(rate[:, 3]).max() > 1e-5
-            for name in ("normal_force_N", "lateral_force_N", "longitudinal_force_N", "generalized_force",
-                         "stiffness_jacobian", "damping_jacobian", "creepage_spin_per_m"):
-                assert np.allclose(getattr(got, name), getattr(want, name), rtol=1e-9,
-                                   atol=1e-9 * np.abs(getattr(want, name)).max()), (name, curving)
+            for name in (
+                "normal_force_N",
+                "lateral_force_N",
+                "longitudinal_force_N",
+                "generalized_force",
+                "stiffness_jacobian",
+                "damping_jacobian",
+                "creepage_spin_per_m",
+            ):
+                assert np.allclose(
+                    getattr(got, name),
+                    getattr(want, name),
+                    rtol=1e-9,
+                    atol=1e-9 * np.abs(getattr(want, name)).max(),
+                ), (name, curving)
 
 
 def test_the_rail_offset_pose_touches_both_rails() -> None:
@@ -326,8 +357,13 @@ def test_rail_rate_is_the_time_derivative_of_the_rail_offset() -> None:
 
 
 def test_wheelset_positions_along_the_track() -> None:
-    model = TrackModel.from_config({"speed_mps": 10.0, "start_position_m": 100.0,
-                                    "track": {"vertical": {"amplitude_m": 0.01, "wavelength_m": 7.0}}})
+    model = TrackModel.from_config(
+        {
+            "speed_mps": 10.0,
+            "start_position_m": 100.0,
+            "track": {"vertical": {"amplitude_m": 0.01, "wavelength_m": 7.0}},
+        }
+    )
     assert model.track_position_m(2.0) == pytest.approx([128.8, 126.2, 113.8, 111.2])
     # the rear wheelset meets at t + 17.6 m / V what the leading one met at t
     lead = model.rail_motion(1.0)[0][0]
@@ -366,16 +402,24 @@ def test_speed_zero_has_normal_contact_only() -> None:
         ({"speed_mps": 10.0, "start_position_m": None}, "start_position_m must be a number"),
         ({"speed_mps": 10.0, "coupling": "newmark"}, "coupling is not a known key"),
         ({"speed_mps": 10.0, "contact": {"friction": 0.3}}, "contact.friction is not a known key"),
-        ({"speed_mps": 10.0, "contact": {"friction_coefficient": -0.1}},
-         "contact.friction_coefficient must be >= 0"),
+        (
+            {"speed_mps": 10.0, "contact": {"friction_coefficient": -0.1}},
+            "contact.friction_coefficient must be >= 0",
+        ),
         ({"speed_mps": 10.0, "contact": {"poisson_ratio": 0.7}}, "contact.poisson_ratio must be <= 0.5"),
-        ({"speed_mps": 10.0, "contact": {"wheel_radius_m": "0.46"}},
-         "contact.wheel_radius_m must be a number"),
-        ({"speed_mps": 10.0, "contact": {"wheel_transverse_radius_m": -0.2}},
-         "contact.wheel_transverse_radius_m = -0.2 .* conformal"),
+        (
+            {"speed_mps": 10.0, "contact": {"wheel_radius_m": "0.46"}},
+            "contact.wheel_radius_m must be a number",
+        ),
+        (
+            {"speed_mps": 10.0, "contact": {"wheel_transverse_radius_m": -0.2}},
+            "contact.wheel_transverse_radius_m = -0.2 .* conformal",
+        ),
         ({"speed_mps": 10.0, "contact": {"gauge_m": 1.668}}, "contact.contact_half_distance_m must lie"),
-        ({"speed_mps": 10.0, "track": {"vertical": {"amplitude_m": 0.01, "wavelength_m": 0}}},
-         "track.vertical.wavelength_m must be > 0, got 0"),
+        (
+            {"speed_mps": 10.0, "track": {"vertical": {"amplitude_m": 0.01, "wavelength_m": 0}}},
+            "track.vertical.wavelength_m must be > 0, got 0",
+        ),
     ],
 )
 def test_bad_config_names_the_key(config: dict, message: str) -> None:

@@ -23,14 +23,23 @@ DT_S = 0.0002  # internal Newmark step of every run
 
 
 def _run(name: str, coupling: str, step_s: float):
-    return simulate(variant(name, track_length_m=LENGTH_M, coupling=coupling,
-                            communication_step_s=step_s, substeps=round(step_s / DT_S)))
+    return simulate(
+        variant(
+            name,
+            track_length_m=LENGTH_M,
+            coupling=coupling,
+            communication_step_s=step_s,
+            substeps=round(step_s / DT_S),
+        )
+    )
 
 
 @pytest.fixture(scope="module")
 def references() -> dict:
-    return {name: _run(name, "monolithic", 0.001)
-            for name in ("mode2-bounce", "mode4-bogie-roll", "mode1-lateral")}
+    return {
+        name: _run(name, "monolithic", 0.001)
+        for name in ("mode2-bounce", "mode4-bogie-roll", "mode1-lateral")
+    }
 
 
 # what each case excites (the signals the issue names)
@@ -55,15 +64,17 @@ def test_newmark_coupling_within_one_percent_and_explicit_beside_it(references, 
     assert max(explicit.values()) > 1.0
 
 
-@pytest.mark.parametrize(("name", "expected_order"), [("mode2-bounce", 2), ("mode4-bogie-roll", 2),
-                                                      ("mode1-lateral", 1)])
+@pytest.mark.parametrize(
+    ("name", "expected_order"), [("mode2-bounce", 2), ("mode4-bogie-roll", 2), ("mode1-lateral", 1)]
+)
 def test_newmark_error_shrinks_with_the_step_at_the_expected_order(references, name, expected_order):
     """Second order where the contact force depends on the wheel-rail relative motion only; first
     order under a lateral alignment, where the absolute yaw rate enters the longitudinal and spin
     creepages and the FMU's linearisation in relative motion lags it by O(H) (docs/coupling.md)."""
     reference = references[name]
-    errors = [max(relative_errors(_run(name, "newmark", h), reference).values())
-              for h in (0.004, 0.002, 0.001)]
+    errors = [
+        max(relative_errors(_run(name, "newmark", h), reference).values()) for h in (0.004, 0.002, 0.001)
+    ]
     orders = [math.log2(errors[i] / errors[i + 1]) for i in range(2)]
     print(f"\n{name}: errors {errors}, observed orders {orders}")
     assert errors[0] > errors[1] > errors[2]

@@ -38,8 +38,13 @@ def _free_port() -> int:
 @contextlib.contextmanager
 def _process(cmd: list[str], ready: str, netns: str | None = None) -> Iterator[subprocess.Popen]:
     full = (["ip", "netns", "exec", netns] if netns else []) + cmd
-    proc = subprocess.Popen(full, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(
+        full,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     try:
         line = proc.stdout.readline()  # type: ignore[union-attr]
         assert ready in line, f"{cmd[2:4]} did not start: {line}{proc.stdout.read()[:2000]}"  # type: ignore[union-attr]
@@ -59,27 +64,51 @@ def _same_run(a: Path, b: Path) -> None:
     np.testing.assert_array_equal(ta.normal_force_N, tb.normal_force_N)
 
 
-def test_track_service_in_another_process_gives_the_in_process_run(in_process: Path,
-                                                                    tmp_path: Path) -> None:
+def test_track_service_in_another_process_gives_the_in_process_run(in_process: Path, tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     out = tmp_path / "two-process.mcap"
     # both sides busy-waiting (the service does by default); the router test below has the run block
     with _process([sys.executable, "-m", "track_service", "--listen", endpoint], "listening"):
-        result = execute(RunOptions("mode4-bogie-roll", [*OVERRIDES, "run.busy_wait=true"],
-                                    out=out, connect=[endpoint], progress=False))
+        result = execute(
+            RunOptions(
+                "mode4-bogie-roll",
+                [*OVERRIDES, "run.busy_wait=true"],
+                out=out,
+                connect=[endpoint],
+                progress=False,
+            )
+        )
     assert result.ok, result.message
     _same_run(in_process, out)
 
 
-def test_through_a_router_in_this_process_gives_the_in_process_run(in_process: Path,
-                                                                    tmp_path: Path) -> None:
+def test_through_a_router_in_this_process_gives_the_in_process_run(in_process: Path, tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     out = tmp_path / "routed.mcap"
-    with _process([sys.executable, "-m", "orchestrator", "router", "--listen", endpoint], "routing"), \
-         _process([sys.executable, "-m", "track_service", "--listen", f"tcp/127.0.0.1:{_free_port()}",
-                   "--connect", endpoint], "listening"):
-        result = execute(RunOptions("mode4-bogie-roll", [*OVERRIDES, "run.busy_wait=false"],
-                                    out=out, connect=[endpoint], progress=False))
+    with (
+        _process([sys.executable, "-m", "orchestrator", "router", "--listen", endpoint], "routing"),
+        _process(
+            [
+                sys.executable,
+                "-m",
+                "track_service",
+                "--listen",
+                f"tcp/127.0.0.1:{_free_port()}",
+                "--connect",
+                endpoint,
+            ],
+            "listening",
+        ),
+    ):
+        result = execute(
+            RunOptions(
+                "mode4-bogie-roll",
+                [*OVERRIDES, "run.busy_wait=false"],
+                out=out,
+                connect=[endpoint],
+                progress=False,
+            )
+        )
     assert result.ok, result.message
     _same_run(in_process, out)
 
@@ -108,15 +137,19 @@ def _two_hosts_and_a_router() -> Iterator[tuple[str, str, str, str, str]]:
         *(["ip", "netns", "add", ns] for ns in (a, r, b)),
         ["ip", "link", "add", f"va{tag}", "type", "veth", "peer", "name", f"ra{tag}"],
         ["ip", "link", "add", f"vb{tag}", "type", "veth", "peer", "name", f"rb{tag}"],
-        ["ip", "link", "set", f"va{tag}", "netns", a], ["ip", "link", "set", f"ra{tag}", "netns", r],
-        ["ip", "link", "set", f"vb{tag}", "netns", b], ["ip", "link", "set", f"rb{tag}", "netns", r],
+        ["ip", "link", "set", f"va{tag}", "netns", a],
+        ["ip", "link", "set", f"ra{tag}", "netns", r],
+        ["ip", "link", "set", f"vb{tag}", "netns", b],
+        ["ip", "link", "set", f"rb{tag}", "netns", r],
         ["ip", "-n", a, "addr", "add", f"10.{subnet}.1.2/24", "dev", f"va{tag}"],
         ["ip", "-n", r, "addr", "add", f"10.{subnet}.1.1/24", "dev", f"ra{tag}"],
         ["ip", "-n", r, "addr", "add", f"10.{subnet}.2.1/24", "dev", f"rb{tag}"],
         ["ip", "-n", b, "addr", "add", f"10.{subnet}.2.2/24", "dev", f"vb{tag}"],
         *(["ip", "-n", ns, "link", "set", "lo", "up"] for ns in (a, r, b)),
-        ["ip", "-n", a, "link", "set", f"va{tag}", "up"], ["ip", "-n", r, "link", "set", f"ra{tag}", "up"],
-        ["ip", "-n", r, "link", "set", f"rb{tag}", "up"], ["ip", "-n", b, "link", "set", f"vb{tag}", "up"],
+        ["ip", "-n", a, "link", "set", f"va{tag}", "up"],
+        ["ip", "-n", r, "link", "set", f"ra{tag}", "up"],
+        ["ip", "-n", r, "link", "set", f"rb{tag}", "up"],
+        ["ip", "-n", b, "link", "set", f"vb{tag}", "up"],
     ]
     try:
         for cmd in cmds:
@@ -127,8 +160,7 @@ def _two_hosts_and_a_router() -> Iterator[tuple[str, str, str, str, str]]:
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
-def test_two_hosts_in_network_namespaces_with_a_router_between(in_process: Path,
-                                                                tmp_path: Path) -> None:
+def test_two_hosts_in_network_namespaces_with_a_router_between(in_process: Path, tmp_path: Path) -> None:
     reason = _netns_available()
     if reason:
         pytest.skip(reason)
@@ -137,9 +169,23 @@ def test_two_hosts_in_network_namespaces_with_a_router_between(in_process: Path,
         router = [sys.executable, "-m", "orchestrator", "router", "--listen", "tcp/0.0.0.0:7447"]
         service = [sys.executable, "-m", "track_service", "--connect", f"tcp/{router_a}:7447"]
         with _process(router, "routing", host_r), _process(service, "listening", host_a):
-            run = ["ip", "netns", "exec", host_b, sys.executable, "-m", "orchestrator", "run",
-                   "mode4-bogie-roll", "--out", str(out), "--quiet", "--connect",
-                   f"tcp/{router_b}:7447", *(arg for o in OVERRIDES for arg in ("--set", o))]
+            run = [
+                "ip",
+                "netns",
+                "exec",
+                host_b,
+                sys.executable,
+                "-m",
+                "orchestrator",
+                "run",
+                "mode4-bogie-roll",
+                "--out",
+                str(out),
+                "--quiet",
+                "--connect",
+                f"tcp/{router_b}:7447",
+                *(arg for o in OVERRIDES for arg in ("--set", o)),
+            ]
             proc = subprocess.run(run, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr + proc.stdout
     assert "completed" in proc.stdout  # (subprocess.run's timeout bounds the time)
@@ -163,14 +209,23 @@ def test_other_processes_can_watch_the_vehicle_state_live(tmp_path: Path) -> Non
         watcher = build_config(connect=[endpoint])
         watcher.insert_json5("mode", '"peer"')
         with open_session(watcher) as session:
+
             def keep(sample) -> None:
                 with lock:
                     states.append(decode_vehicle_state(sample.payload.to_bytes(), "watched"))
 
             sub = session.declare_subscriber(keys.vehicle_state_key("watched"), keep)
             time.sleep(0.5)  # the subscription reaches the network before the run starts
-            result = execute(RunOptions("mode4-bogie-roll", OVERRIDES, out=out, connect=[endpoint],
-                                        run_id="watched", progress=False))
+            result = execute(
+                RunOptions(
+                    "mode4-bogie-roll",
+                    OVERRIDES,
+                    out=out,
+                    connect=[endpoint],
+                    run_id="watched",
+                    progress=False,
+                )
+            )
             time.sleep(0.5)
             sub.undeclare()
     assert result.ok

@@ -29,8 +29,11 @@ from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, BUFFER_SIZE, FIELD_S
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = {
     "speed_mps": 20.0,
-    "track": {"lead_in_m": 5.0, "vertical": {"amplitude_m": 0.002, "wavelength_m": 7.5, "lag_deg": 30.0},
-              "stochastic": {"spectrum": "fra", "track_class": 5, "seed": 4}},
+    "track": {
+        "lead_in_m": 5.0,
+        "vertical": {"amplitude_m": 0.002, "wavelength_m": 7.5, "lag_deg": 30.0},
+        "stochastic": {"spectrum": "fra", "track_class": 5, "seed": 4},
+    },
 }
 
 
@@ -45,8 +48,12 @@ def evaluated(step: int = 3, t: float = 0.4) -> ContactResult:
 
 
 def checked_copy(r: ContactResult) -> ContactResult:
-    return ContactResult(step=r.step, time_s=r.time_s, end_time_s=r.end_time_s,
-                         **{name: np.array(value) for name, value in r.array_fields().items()})
+    return ContactResult(
+        step=r.step,
+        time_s=r.time_s,
+        end_time_s=r.end_time_s,
+        **{name: np.array(value) for name, value in r.array_fields().items()},
+    )
 
 
 # ---------------------------------------------------------------- ContactResult.from_buffer
@@ -72,8 +79,12 @@ def test_from_buffer_holds_the_arrays_of_the_checked_constructor_as_views_of_one
 def test_from_buffer_refuses_what_its_layout_cannot_describe() -> None:
     ok, flags = np.zeros(BUFFER_SIZE), np.zeros((4, 2), dtype=bool)
     ContactResult.from_buffer(0, 0.0, 0.0, ok, flags)
-    for buffer in (np.zeros(BUFFER_SIZE - 1), np.zeros(BUFFER_SIZE, dtype=np.float32),
-                   np.zeros(2 * BUFFER_SIZE)[::2], ok.tolist()):
+    for buffer in (
+        np.zeros(BUFFER_SIZE - 1),
+        np.zeros(BUFFER_SIZE, dtype=np.float32),
+        np.zeros(2 * BUFFER_SIZE)[::2],
+        ok.tolist(),
+    ):
         with pytest.raises(ValueError, match="C-contiguous float64"):
             ContactResult.from_buffer(0, 0.0, 0.0, buffer, flags)  # type: ignore[arg-type]
     for bad in (np.zeros((4, 2)), np.zeros(8, dtype=bool)):
@@ -143,30 +154,44 @@ class Bump(Irregularity):
 def ramped(inner: np.ndarray, x: np.ndarray, start: float, length: float) -> np.ndarray:
     """The lead-in's product rule, written out independently of the kernel."""
     s = np.clip((x - start) / length, 0.0, 1.0)
-    w = (s**3 * (10 - 15 * s + 6 * s**2), 30 * s**2 * (1 - s) ** 2 / length,
-         60 * s * (1 - s) * (1 - 2 * s) / length**2)
-    return np.stack([w[0] * inner[0], w[1] * inner[0] + w[0] * inner[1],
-                     w[2] * inner[0] + 2 * w[1] * inner[1] + w[0] * inner[2]])
+    w = (
+        s**3 * (10 - 15 * s + 6 * s**2),
+        30 * s**2 * (1 - s) ** 2 / length,
+        60 * s * (1 - s) * (1 - 2 * s) / length**2,
+    )
+    return np.stack(
+        [
+            w[0] * inner[0],
+            w[1] * inner[0] + w[0] * inner[1],
+            w[2] * inner[0] + 2 * w[1] * inner[1] + w[0] * inner[2],
+        ]
+    )
 
 
 def test_nested_lead_ins_over_every_kind_of_model() -> None:
     x = np.linspace(-5.0, 60.0, 1301)
-    leaves = [harmonic_vertical(0.01, 7.5, 40.0), harmonic_lateral(0.003, 11.0),
-              StochasticIrregularity("fra", 4, seed=2),
-              StochasticIrregularity("fra", 4, seed=3, table_dx_m=0), Bump()]
+    leaves = [
+        harmonic_vertical(0.01, 7.5, 40.0),
+        harmonic_lateral(0.003, 11.0),
+        StochasticIrregularity("fra", 4, seed=2),
+        StochasticIrregularity("fra", 4, seed=3, table_dx_m=0),
+        Bump(),
+    ]
     inner = IrregularitySum(tuple(leaves[:3]))
     model = LeadIn(LeadIn(inner, 10.0, 20.0) + leaves[3], 2.0, 8.0) + LeadIn(leaves[4], 8.0, 6.0)
     got = model.evaluate(x).data
     plain = [leaf.evaluate(x).data for leaf in leaves]
-    want = (ramped(ramped(sum(plain[:3]), x, 10.0, 20.0) + plain[3], x, 2.0, 8.0)
-            + ramped(plain[4], x, 8.0, 6.0))
+    want = ramped(ramped(sum(plain[:3]), x, 10.0, 20.0) + plain[3], x, 2.0, 8.0) + ramped(
+        plain[4], x, 8.0, 6.0
+    )
     for order in range(3):
         assert np.abs(got[order] - want[order]).max() <= 1e-12 * np.abs(want[order]).max(), order
     assert np.all(got[:, :, :, x < 2.0] == 0.0)
     # a call-back at top level and inside a sum
     assert np.array_equal(Bump().evaluate(x).data, plain[4])
-    assert np.allclose(IrregularitySum((Bump(), leaves[0])).evaluate(x).data, plain[4] + plain[0],
-                       rtol=0, atol=1e-18)
+    assert np.allclose(
+        IrregularitySum((Bump(), leaves[0])).evaluate(x).data, plain[4] + plain[0], rtol=0, atol=1e-18
+    )
 
 
 def test_accumulate_takes_strided_and_listed_arguments() -> None:
@@ -182,8 +207,10 @@ def test_accumulate_takes_strided_and_listed_arguments() -> None:
 
 def test_the_stochastic_table_grows_as_the_train_runs_and_stays_the_exact_sum() -> None:
     config = {"speed_mps": 50.0, "track": {"stochastic": {"spectrum": "german-high", "seed": 9}}}
-    exact_config = {"speed_mps": 50.0,
-                    "track": {"stochastic": {"spectrum": "german-high", "seed": 9, "table_dx_m": 0}}}
+    exact_config = {
+        "speed_mps": 50.0,
+        "track": {"stochastic": {"spectrum": "german-high", "seed": 9, "table_dx_m": 0}},
+    }
     model, exact = TrackModel.from_config(config), TrackModel.from_config(exact_config)
     zero = np.zeros((4, 4))
     (table,) = model.irregularity.components
@@ -213,17 +240,29 @@ def test_warm_up_compiles_every_per_step_kernel() -> None:
     from track_service.model import warm_up
 
     warm_up()
-    for compiled in (contact._on_track, contact._contact, contact._rail, contact._penetrations,
-                     irregularities._accumulate):
+    for compiled in (
+        contact._on_track,
+        contact._contact,
+        contact._rail,
+        contact._penetrations,
+        irregularities._accumulate,
+    ):
         assert compiled.signatures, compiled
     # the service's fast path: read-only views of the request, as ContactRequestReader makes them
     model = TrackModel.from_config({"speed_mps": 20.0})
-    request = bytes(p.ContactRequestEncoder("warm").encode(0, 0, 10_000_000, 0, np.zeros((4, 4)),
-                                                           np.zeros((4, 4))))  # as Zenoh delivers it
+    request = bytes(
+        p.ContactRequestEncoder("warm").encode(0, 0, 10_000_000, 0, np.zeros((4, 4)), np.zeros((4, 4)))
+    )  # as Zenoh delivers it
     _, time_ns, end_ns, _, displacement, velocity = p.ContactRequestReader("warm").read(request)
     known = list(contact._on_track.signatures)
-    model.evaluate_into(p.ns_to_s(time_ns), p.ns_to_s(end_ns), displacement, velocity,
-                        np.empty(BUFFER_SIZE), np.empty((4, 2), dtype=np.bool_))
+    model.evaluate_into(
+        p.ns_to_s(time_ns),
+        p.ns_to_s(end_ns),
+        displacement,
+        velocity,
+        np.empty(BUFFER_SIZE),
+        np.empty((4, 2), dtype=np.bool_),
+    )
     assert contact._on_track.signatures == known  # nothing new to load or compile at a first step
 
 
@@ -241,8 +280,13 @@ def test_the_kernels_work_without_any_writable_cache_directory(tmp_path: Path) -
         "assert np.all(d > 0), d\n"
         "print('ok')\n"
     )
-    env = dict(os.environ, PYTHONPATH=str(REPO), NUMBA_CACHE_DIR="/proc/no-cache-here",
-               NUMBA_CACHE_LOCATOR_CLASSES="UserProvidedCacheLocator")
-    done = subprocess.run([sys.executable, "-c", script], env=env, cwd=tmp_path, capture_output=True,
-                          text=True, timeout=300)
+    env = dict(
+        os.environ,
+        PYTHONPATH=str(REPO),
+        NUMBA_CACHE_DIR="/proc/no-cache-here",
+        NUMBA_CACHE_LOCATOR_CLASSES="UserProvidedCacheLocator",
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr

@@ -39,8 +39,9 @@ def _damped_cosine(t, amplitude, decay, omega_d, phase):
 
 
 @pytest.mark.parametrize("mode_number", [1, 2, 4, 7])
-def test_free_vibration_in_a_mode_shape_has_its_omega_d_and_zeta(fmu3_path: Path, vehicle_matrices,
-                                                                  mode_number: int) -> None:
+def test_free_vibration_in_a_mode_shape_has_its_omega_d_and_zeta(
+    fmu3_path: Path, vehicle_matrices, mode_number: int
+) -> None:
     M, C, K = vehicle_matrices
     mode = modal_analysis(M, C, K).modes[mode_number - 1]
     shape = mode.shape[:, 0]
@@ -68,14 +69,13 @@ def test_undamped_free_vibration_conserves_energy(fmu3_path: Path, vehicle_matri
     u0 = 1e-3 * rng.standard_normal(v.N_DOF)
     params = {**_initial(u0), **{name: 0.0 for name in DAMPERS}, "substeps": 3}
     out = _free_run(fmu3_path, params, 3000, 2e-3)
-    u, vel = out[:, : v.N_DOF], out[:, v.N_DOF: 2 * v.N_DOF]
+    u, vel = out[:, : v.N_DOF], out[:, v.N_DOF : 2 * v.N_DOF]
     energy = 0.5 * np.einsum("ni,ij,nj->n", vel, M, vel) + 0.5 * np.einsum("ni,ij,nj->n", u, K, u)
     assert energy[0] > 0
     assert np.abs(energy / energy[0] - 1).max() < 1e-10
 
 
-def _spring_run(path: Path, k: float, implicit: bool, h: float, n_steps: int,
-                substeps: int) -> np.ndarray:
+def _spring_run(path: Path, k: float, implicit: bool, h: float, n_steps: int, substeps: int) -> np.ndarray:
     """wheelset1.z held by a spring k to ground that exists only as an input force."""
     u0 = np.zeros(v.N_DOF)
     u0[W1Z] = 1e-4
@@ -117,7 +117,8 @@ def _spring_reference(M, C, K, k: float, t: np.ndarray) -> np.ndarray:
 
 
 def test_implicit_jacobian_holds_a_stiff_spring_where_explicit_input_diverges(
-        fmu3_path: Path, vehicle_matrices) -> None:
+    fmu3_path: Path, vehicle_matrices
+) -> None:
     M, C, K = vehicle_matrices
     k, h, n = 1e9, 1e-3, 40
     implicit = _spring_run(fmu3_path, k, True, h, n, substeps=10)
@@ -130,8 +131,9 @@ def test_implicit_jacobian_holds_a_stiff_spring_where_explicit_input_diverges(
     assert not np.isfinite(explicit).all() or np.abs(explicit).max() > 1e4 * 1e-4
 
 
-def test_rail_motion_between_exchanges_is_followed_by_every_substep(fmu3_path: Path,
-                                                                      vehicle_matrices) -> None:
+def test_rail_motion_between_exchanges_is_followed_by_every_substep(
+    fmu3_path: Path, vehicle_matrices
+) -> None:
     """A stiff spring to a moving rail, the rail given only at the step ends (offset and rate),
     must give what a Newmark run that knows the rail at every substep gives."""
     M, C, K = vehicle_matrices

@@ -41,6 +41,7 @@ def in_xml(pattern: str, replacement: str) -> Edit:
         text, n = re.subn(pattern, replacement, data.decode())
         assert n, f"{pattern!r} not in the model description"
         return text.encode()
+
     return edit
 
 
@@ -50,6 +51,7 @@ def drop(*prefixes: str) -> Edit:
 
 def garble(member: str) -> Callable[[Path, Path], object]:
     """Overwrite the stored bytes of one member in place: the zip's directory stays intact."""
+
     def make(src: Path, dst: Path) -> None:
         dst.write_bytes(src.read_bytes())
         with zipfile.ZipFile(dst) as zf:
@@ -58,6 +60,7 @@ def garble(member: str) -> Callable[[Path, Path], object]:
         with open(dst, "r+b") as f:
             f.seek(start)
             f.write(b"\xff" * min(info.compress_size, 200))
+
     return make
 
 
@@ -69,42 +72,63 @@ def _inputs_moved(name: str, data: bytes) -> bytes:
     """Every input's value reference 10000 higher (inputs are not in the ModelStructure)."""
     if name != MD:
         return data
+
     def move(m: re.Match[str]) -> str:
         return f'{m[1]}valueReference="{int(m[2]) + 10000}" causality="input"'
-    return re.sub(r'(<Float64 name="[^"]+" )valueReference="(\d+)" causality="input"', move,
-                  data.decode()).encode()
+
+    return re.sub(
+        r'(<Float64 name="[^"]+" )valueReference="(\d+)" causality="input"', move, data.decode()
+    ).encode()
 
 
 # id -> (how to make it from the project's FMU, words the one error line must have)
 BROKEN: dict[str, tuple[Callable[[Path, Path], object], tuple[str, ...]]] = {
     "empty": (lambda src, dst: dst.write_bytes(b""), ("is an empty file",)),
     "text": (lambda src, dst: dst.write_text("not an FMU\n"), ("not a zip archive",)),
-    "truncated": (lambda src, dst: dst.write_bytes(src.read_bytes()[:5000]),
-                  ("not a zip archive",)),
+    "truncated": (lambda src, dst: dst.write_bytes(src.read_bytes()[:5000]), ("not a zip archive",)),
     "corrupt model description": (garble(MD), ("corrupt zip archive",)),
-    "corrupt binary": (garble("binaries/x86_64-linux/railcosim_vehicle.so"),
-                       ("corrupt zip archive",)),
+    "corrupt binary": (garble("binaries/x86_64-linux/railcosim_vehicle.so"), ("corrupt zip archive",)),
     "no model description": (_edited(drop(MD)), ("no modelDescription.xml",)),
-    "malformed XML": (_edited(in_xml("</ModelVariables>", "</ModelVariable>")),
-                      ("modelDescription.xml is not well-formed XML", "line")),
-    "invalid model description": (_edited(in_xml(r' modelName="[^"]*"', "")),
-                                  ("not a valid FMI model description", "modelName")),
-    "no binary, no sources": (_edited(drop("binaries/", "sources/")),
-                              ("no binary for x86_64-linux and no C sources",)),
+    "malformed XML": (
+        _edited(in_xml("</ModelVariables>", "</ModelVariable>")),
+        ("modelDescription.xml is not well-formed XML", "line"),
+    ),
+    "invalid model description": (
+        _edited(in_xml(r' modelName="[^"]*"', "")),
+        ("not a valid FMI model description", "modelName"),
+    ),
+    "no binary, no sources": (
+        _edited(drop("binaries/", "sources/")),
+        ("no binary for x86_64-linux and no C sources",),
+    ),
     "sources that do not compile": (
-        _edited(lambda name, data: None if name.startswith("binaries/") else
-                b"#error broken on purpose\n" if name == "sources/model.c" else data),
-        ("building one from its C sources failed", "sources/model.c:1:2: error",
-         "broken on purpose")),
+        _edited(
+            lambda name, data: (
+                None
+                if name.startswith("binaries/")
+                else b"#error broken on purpose\n"
+                if name == "sources/model.c"
+                else data
+            )
+        ),
+        ("building one from its C sources failed", "sources/model.c:1:2: error", "broken on purpose"),
+    ),
     "wrong instantiation token": (
         _edited(in_xml(r'instantiationToken="\{[0-9a-f]', 'instantiationToken="{x')),
-        ("refused to be instantiated", "instantiation token does not match")),
+        ("refused to be instantiated", "instantiation token does not match"),
+    ),
     "other value references": (
         _edited(_inputs_moved),
-        ("value references other than the built-in ones",
-         "wheelset1.force_z: is 11000, expected 1000", "(176 in all)")),
-    "FMI 2 in the model description": (_edited(in_xml(r'fmiVersion="3\.0"', 'fmiVersion="2.0"')),
-                                       ("is an FMI 2.0 FMU", "FMI 3.0 co-simulation")),
+        (
+            "value references other than the built-in ones",
+            "wheelset1.force_z: is 11000, expected 1000",
+            "(176 in all)",
+        ),
+    ),
+    "FMI 2 in the model description": (
+        _edited(in_xml(r'fmiVersion="3\.0"', 'fmiVersion="2.0"')),
+        ("is an FMI 2.0 FMU", "FMI 3.0 co-simulation"),
+    ),
 }
 
 
@@ -120,8 +144,20 @@ def private_tmp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Pat
 
 
 def _cli_error(fmu: Path, out: Path, capsys: pytest.CaptureFixture[str], *sets: str) -> str:
-    code = main(["run", "default", "--set", f'vehicle.fmu="{fmu}"', "--set", "run.track_length_m=1",
-                 *(a for s in sets for a in ("--set", s)), "--out", str(out), "--quiet"])
+    code = main(
+        [
+            "run",
+            "default",
+            "--set",
+            f'vehicle.fmu="{fmu}"',
+            "--set",
+            "run.track_length_m=1",
+            *(a for s in sets for a in ("--set", s)),
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
     captured = capsys.readouterr()
     assert code == 2, captured.err
     assert "Traceback" not in captured.err and captured.err.count("\n") == 1, captured.err
@@ -131,9 +167,9 @@ def _cli_error(fmu: Path, out: Path, capsys: pytest.CaptureFixture[str], *sets: 
 
 
 @pytest.mark.parametrize("case", BROKEN)
-def test_a_broken_vehicle_fmu_is_one_error_line(case: str, fmu3_path: Path, tmp_path: Path,
-                                                private_tmp: Path,
-                                                capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_broken_vehicle_fmu_is_one_error_line(
+    case: str, fmu3_path: Path, tmp_path: Path, private_tmp: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     make, words = BROKEN[case]
     fmu = tmp_path / "broken.fmu"
     make(fmu3_path, fmu)
@@ -143,9 +179,9 @@ def test_a_broken_vehicle_fmu_is_one_error_line(case: str, fmu3_path: Path, tmp_
         assert word in err, err
 
 
-def test_the_fmi2_build_is_refused_for_run_and_still_built(fmu2_path: Path, tmp_path: Path,
-                                                           private_tmp: Path,
-                                                           capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_fmi2_build_is_refused_for_run_and_still_built(
+    fmu2_path: Path, tmp_path: Path, private_tmp: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     err = _cli_error(fmu2_path, tmp_path / "x.mcap", capsys)
     assert "is an FMI 2.0 FMU" in err and "FMI 3.0 co-simulation" in err and "libcosim" in err
     with zipfile.ZipFile(fmu2_path) as zf:  # what libcosim steps: FMI 2 with a binary
@@ -154,46 +190,57 @@ def test_the_fmi2_build_is_refused_for_run_and_still_built(fmu2_path: Path, tmp_
 
 
 def test_an_unknown_parameter_is_the_error_the_built_in_fmu_gives(
-        fmu3_path: Path, tmp_path: Path, private_tmp: Path,
-        capsys: pytest.CaptureFixture[str]) -> None:
+    fmu3_path: Path, tmp_path: Path, private_tmp: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     fmu = tmp_path / "copy.fmu"
     fmu.write_bytes(fmu3_path.read_bytes())
     unknown = 'vehicle.parameters."nonexistent"=1.0'
     err = _cli_error(fmu, tmp_path / "x.mcap", capsys, unknown)
-    assert ('scenario: vehicle.parameters."nonexistent": the vehicle FMU ' in err
-            and "has no parameter 'nonexistent'" in err)
+    assert (
+        'scenario: vehicle.parameters."nonexistent": the vehicle FMU ' in err
+        and "has no parameter 'nonexistent'" in err
+    )
     with pytest.raises(CommandError) as built_in:
         execute(RunOptions("default", [unknown], out=tmp_path / "x.mcap", progress=False))
-    assert str(built_in.value).startswith('scenario: vehicle.parameters."nonexistent": the vehicle '
-                                          "FMU ")
+    assert str(built_in.value).startswith('scenario: vehicle.parameters."nonexistent": the vehicle FMU ')
 
 
 def _run(fmu: Path, tmp_path: Path, *sets: str) -> bool:
-    return execute(RunOptions("default", [f'vehicle.fmu="{fmu}"', "run.track_length_m=1", *sets],
-                              out=tmp_path / "run.mcap", force=True, transport="direct",
-                              progress=False)).ok
+    return execute(
+        RunOptions(
+            "default",
+            [f'vehicle.fmu="{fmu}"', "run.track_length_m=1", *sets],
+            out=tmp_path / "run.mcap",
+            force=True,
+            transport="direct",
+            progress=False,
+        )
+    ).ok
 
 
 def test_without_fmu_state_only_the_iterative_coupling_is_refused(
-        fmu3_path: Path, tmp_path: Path, private_tmp: Path,
-        capsys: pytest.CaptureFixture[str]) -> None:
-    fmu = altered(fmu3_path, tmp_path / "stateless.fmu",
-                  in_xml('canGetAndSetFMUState="true"', 'canGetAndSetFMUState="false"'))
+    fmu3_path: Path, tmp_path: Path, private_tmp: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    fmu = altered(
+        fmu3_path,
+        tmp_path / "stateless.fmu",
+        in_xml('canGetAndSetFMUState="true"', 'canGetAndSetFMUState="false"'),
+    )
     err = _cli_error(fmu, tmp_path / "x.mcap", capsys, "run.coupling=iterative")
     assert "cannot get and set its FMU state" in err and 'run.coupling = "iterative"' in err
     assert _run(fmu, tmp_path, "run.coupling=newmark")
 
 
-def test_the_projects_fmu_copied_elsewhere_runs(fmu3_path: Path, tmp_path: Path,
-                                                private_tmp: Path) -> None:
+def test_the_projects_fmu_copied_elsewhere_runs(fmu3_path: Path, tmp_path: Path, private_tmp: Path) -> None:
     copy = tmp_path / "elsewhere" / "my_vehicle.fmu"
     copy.parent.mkdir()
     copy.write_bytes(fmu3_path.read_bytes())
     assert _run(copy, tmp_path)
 
 
-def test_a_source_fmu_is_built_once_and_runs(fmu3_path: Path, tmp_path: Path, private_tmp: Path,
-                                             monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_source_fmu_is_built_once_and_runs(
+    fmu3_path: Path, tmp_path: Path, private_tmp: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setenv("RAILCOSIM_CACHE", str(tmp_path / "cache"))  # built here, not found cached
     fmu = altered(fmu3_path, tmp_path / "source_only.fmu", drop("binaries/"))
     assert _run(fmu, tmp_path)
@@ -207,8 +254,9 @@ def test_a_source_fmu_is_built_once_and_runs(fmu3_path: Path, tmp_path: Path, pr
     assert _run(fmu, tmp_path)  # from the cache
 
 
-def test_a_relative_fmu_in_a_scenario_file_is_next_to_it(tmp_path: Path, fmu3_path: Path,
-                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_relative_fmu_in_a_scenario_file_is_next_to_it(
+    tmp_path: Path, fmu3_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     cases = tmp_path / "cases"
     cases.mkdir()
     (cases / "v.fmu").write_bytes(fmu3_path.read_bytes())

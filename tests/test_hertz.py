@@ -154,8 +154,14 @@ def test_linearised_normal_stiffness_is_the_tangent_of_the_force_law() -> None:
 def _samples_of_m() -> np.ndarray:
     """Parameters m in [0, 1): uniform, and logarithmically dense at both ends."""
     rng = np.random.default_rng(20261213)
-    return np.concatenate([rng.random(20000), 10.0 ** rng.uniform(-20, 0, 5000),
-                           1.0 - 10.0 ** rng.uniform(-17, 0, 5000), [0.0, 1e-300, 0.5, 1 - 2**-52]])
+    return np.concatenate(
+        [
+            rng.random(20000),
+            10.0 ** rng.uniform(-20, 0, 5000),
+            1.0 - 10.0 ** rng.uniform(-17, 0, 5000),
+            [0.0, 1e-300, 0.5, 1 - 2**-52],
+        ]
+    )
 
 
 def test_elliptic_integrals_equal_scipys_bit_for_bit() -> None:
@@ -182,9 +188,11 @@ def test_the_hertz_shape_equals_the_scipy_solution_bit_for_bit() -> None:
     from track_service import numerics
 
     rng = np.random.default_rng(7)
-    ratios = np.concatenate([rng.random(400), 10.0 ** rng.uniform(-8, 0, 100),
-                             1.0 - 10.0 ** rng.uniform(-12, -1, 100)])
+    ratios = np.concatenate(
+        [rng.random(400), 10.0 ** rng.uniform(-8, 0, 100), 1.0 - 10.0 ** rng.uniform(-12, -1, 100)]
+    )
     for ratio in map(float, ratios):
+
         def scipy_residual(m: float, ratio: float = ratio) -> float:
             K, E = float(ellipk(m)), float(ellipe(m))
             return (K - E) / (E / (1.0 - m) - K) - ratio

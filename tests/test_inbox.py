@@ -24,8 +24,9 @@ def session() -> Iterator[zenoh.Session]:
 
 
 @pytest.mark.parametrize("busy_wait", [True, False], ids=["busy", "blocking"])
-def test_an_inbox_delivers_in_order_and_gives_up_at_its_deadline(session: zenoh.Session,
-                                                                 busy_wait: bool) -> None:
+def test_an_inbox_delivers_in_order_and_gives_up_at_its_deadline(
+    session: zenoh.Session, busy_wait: bool
+) -> None:
     inbox = Inbox(session, "test/inbox", busy_wait)
     try:
         for k in range(3):
@@ -49,7 +50,8 @@ def _thread_cpu_s(thread: threading.Thread) -> float:
 
 
 def test_a_busy_server_answers_each_sample_survives_a_failing_one_and_then_sleeps(
-        session: zenoh.Session) -> None:
+    session: zenoh.Session,
+) -> None:
     handled: list[bytes] = []
 
     def handle(sample: zenoh.Sample) -> None:
@@ -97,8 +99,7 @@ def test_components_default_to_the_low_latency_transport_unless_configured(tmp_p
     assert json.loads(config.get_json("transport/unicast/lowlatency")) is True
     assert json.loads(config.get_json("transport/unicast/qos/enabled")) is False
     mine = tmp_path / "zenoh.json5"
-    mine.write_text('{ scouting: { multicast: { enabled: false } } }')
+    mine.write_text("{ scouting: { multicast: { enabled: false } } }")
     config = build_config(config_file=mine)  # a file's transport is the file's (here Zenoh's)
     assert json.loads(config.get_json("transport/unicast/lowlatency")) is False
     assert json.loads(config.get_json("transport/unicast/qos/enabled")) is True
-

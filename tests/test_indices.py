@@ -21,8 +21,11 @@ from track_service.result import ContactResult
 Q0 = 94_600.0
 
 
-def contact_with(normal: np.ndarray | None = None, lateral: np.ndarray | None = None,
-                 axle_lateral: np.ndarray | None = None) -> ContactResult:
+def contact_with(
+    normal: np.ndarray | None = None,
+    lateral: np.ndarray | None = None,
+    axle_lateral: np.ndarray | None = None,
+) -> ContactResult:
     _, c = synthetic_step(0)
     c.normal_force_N = np.full((4, 2), Q0) if normal is None else np.asarray(normal, float)
     c.lateral_force_N = np.zeros((4, 2)) if lateral is None else np.asarray(lateral, float)
@@ -32,8 +35,9 @@ def contact_with(normal: np.ndarray | None = None, lateral: np.ndarray | None = 
     return c
 
 
-def run_accelerations(calc: IndexCalculator, seconds: float, *, z_accel=None, roll_accel=None,
-                      pitch_accel=None) -> None:
+def run_accelerations(
+    calc: IndexCalculator, seconds: float, *, z_accel=None, roll_accel=None, pitch_accel=None
+) -> None:
     """Feed car body accelerations (functions of t) with a quiet contact."""
     contact = contact_with()
     outputs = np.zeros(75)
@@ -46,6 +50,7 @@ def run_accelerations(calc: IndexCalculator, seconds: float, *, z_accel=None, ro
 
 
 # -- Sperling ----------------------------------------------------------------------------------
+
 
 def test_classic_and_spectral_numbers_of_the_physics_notes() -> None:
     # 1 m/s² peak at 2 Hz: 3.417 classic, 3.430 spectral with 2G (PHYSICS_NOTES §6.1)
@@ -93,8 +98,7 @@ def test_lateral_sperling_from_roll_at_floor_height() -> None:
 
 
 def test_sperling_is_updated_each_second_over_the_last_window() -> None:
-    calc = IndexCalculator(1e-2, 20.0, np.full((4, 2), Q0), sperling_window_s=2.0,
-                           sperling_update_s=1.0)
+    calc = IndexCalculator(1e-2, 20.0, np.full((4, 2), Q0), sperling_window_s=2.0, sperling_update_s=1.0)
     run_accelerations(calc, 2.0, z_accel=lambda t: math.sin(4 * math.pi * t))
     first = calc.current()["sperling"]["vertical"]
     run_accelerations(calc, 0.9)  # quiet: the value holds until the next update
@@ -110,10 +114,18 @@ def test_sperling_is_updated_each_second_over_the_last_window() -> None:
 
 # -- Nadal, ΔQ/Q, Prud'homme ---------------------------------------------------------------------
 
-@pytest.mark.parametrize(("gamma", "mu", "limit"), [
-    (70, 0.36, 1.20), (70, 0.30, 1.34), (70, 0.50, 0.95), (68, 0.25, 1.37), (75, 0.50, 1.13),
-    (60, 0.36, 0.85),
-])
+
+@pytest.mark.parametrize(
+    ("gamma", "mu", "limit"),
+    [
+        (70, 0.36, 1.20),
+        (70, 0.30, 1.34),
+        (70, 0.50, 0.95),
+        (68, 0.25, 1.37),
+        (75, 0.50, 1.13),
+        (60, 0.36, 0.85),
+    ],
+)
 def test_nadal_limits_of_the_physics_notes(gamma: float, mu: float, limit: float) -> None:
     assert nadal_limit(gamma, mu) == pytest.approx(limit, abs=0.005)
     g = math.radians(gamma)
@@ -212,8 +224,7 @@ def test_update_returns_the_indices_message() -> None:
     calc = IndexCalculator(1e-3, 20.0, np.full((4, 2), Q0))
     outputs, contact = synthetic_step(1)
     msg = calc.update(outputs, contact)
-    assert set(msg) == {"distance", "sperling", "wheelset1", "wheelset2", "wheelset3", "wheelset4",
-                        "limits"}
+    assert set(msg) == {"distance", "sperling", "wheelset1", "wheelset2", "wheelset3", "wheelset4", "limits"}
     assert set(msg["wheelset2"]) == {"left", "right", "sum_y", "sum_y_limit"}
     assert msg["limits"] == {"sperling": 3.0, "y_over_q": calc.nadal_limit, "delta_q_over_q": 0.6}
 

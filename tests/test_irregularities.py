@@ -88,8 +88,13 @@ def _assert_derivatives(model: IrregularitySum | StochasticIrregularity, x: np.n
 
 
 def test_slopes_and_curvatures_are_the_derivatives() -> None:
-    track = (harmonic_vertical(0.01, 7.5, 30.0, 10.0) + harmonic_lateral(0.003, 25.0, 40.0)
-             + harmonic_cross_level(0.002, 15.0) + harmonic_gauge(0.001, 9.0) + hunting(0.002))
+    track = (
+        harmonic_vertical(0.01, 7.5, 30.0, 10.0)
+        + harmonic_lateral(0.003, 25.0, 40.0)
+        + harmonic_cross_level(0.002, 15.0)
+        + harmonic_gauge(0.001, 9.0)
+        + hunting(0.002)
+    )
     _assert_derivatives(track, X[::40])
     _assert_derivatives(StochasticIrregularity("german-high", seed=3), X[::40])
 
@@ -147,17 +152,29 @@ def test_cross_level_and_gauge_of_the_stochastic_tracks_split_between_the_rails(
 def test_config_builds_the_sum_of_its_tables() -> None:
     config = {
         "vertical": {"amplitude_m": 0.01, "wavelength_m": 7.5, "lag_deg": 90},
-        "lateral": [{"amplitude_m": 0.002, "wavelength_m": 18.234},
-                    {"amplitude_m": 0.001, "wavelength_m": 3.0, "phase_deg": 45}],
+        "lateral": [
+            {"amplitude_m": 0.002, "wavelength_m": 18.234},
+            {"amplitude_m": 0.001, "wavelength_m": 3.0, "phase_deg": 45},
+        ],
         "cross_level": {"amplitude_m": 0.001, "wavelength_m": 10},
         "gauge": {"amplitude_m": 0.001, "wavelength_m": 12},
         "hunting": {"amplitude_m": 0.003},
         "stochastic": {"spectrum": "fra", "track_class": 6, "seed": 3, "components": ["vertical"]},
     }
     got = from_config(config).evaluate(X).data
-    want = (harmonic_vertical(0.01, 7.5, 90) + harmonic_lateral(0.002, 18.234)
-            + harmonic_lateral(0.001, 3.0, 45) + harmonic_cross_level(0.001, 10) + harmonic_gauge(0.001, 12)
-            + hunting(0.003) + StochasticIrregularity("fra", 6, ("vertical",), seed=3)).evaluate(X).data
+    want = (
+        (
+            harmonic_vertical(0.01, 7.5, 90)
+            + harmonic_lateral(0.002, 18.234)
+            + harmonic_lateral(0.001, 3.0, 45)
+            + harmonic_cross_level(0.001, 10)
+            + harmonic_gauge(0.001, 12)
+            + hunting(0.003)
+            + StochasticIrregularity("fra", 6, ("vertical",), seed=3)
+        )
+        .evaluate(X)
+        .data
+    )
     assert np.allclose(got, want, rtol=0, atol=1e-15)
     assert np.all(from_config(None).evaluate(X).data == 0.0)
     assert np.all(from_config({}).evaluate(X).data == 0.0)
@@ -181,8 +198,10 @@ GOOD = {"amplitude_m": 0.01, "wavelength_m": 5}
         ({"vertical": {**GOOD, "amplitude_m": "10 mm"}}, f"{V}.amplitude_m must be a number"),
         ({"vertical": {**GOOD, "amplitude_m": -0.01}}, f"{V}.amplitude_m must be >= 0"),
         ({"vertical": {**GOOD, "lag": 90}}, f"{V}.lag is not a known key"),
-        ({"lateral": [GOOD, {**GOOD, "amplitude_m": True}]},
-         r"track.lateral\[1\].amplitude_m must be a number"),
+        (
+            {"lateral": [GOOD, {**GOOD, "amplitude_m": True}]},
+            r"track.lateral\[1\].amplitude_m must be a number",
+        ),
         ({"lateral": {**GOOD, "lag_deg": 3}}, "track.lateral.lag_deg is not a known key"),
         ({"curvature": {}}, "track.curvature is not a known key"),
         ({"gauge": 3}, "track.gauge must be a table or a list of tables"),
@@ -191,10 +210,14 @@ GOOD = {"amplitude_m": 0.01, "wavelength_m": 5}
         ({"stochastic": {"spectrum": "fra", "track_class": 7}}, f"{S}.track_class must be <= 6"),
         ({"stochastic": {"spectrum": "german-low", "track_class": 3}}, f"{S}.track_class applies"),
         ({"stochastic": {"spectrum": "uk"}}, f"{S}.spectrum must be one of"),
-        ({"stochastic": {"spectrum": "german-high", "components": ["twist"]}},
-         r"track.stochastic.components\[0\] must be one of"),
-        ({"stochastic": {"spectrum": "german-high", "wavelength_min_m": 50, "wavelength_max_m": 20}},
-         f"{S}.wavelength_max_m must be > 50"),
+        (
+            {"stochastic": {"spectrum": "german-high", "components": ["twist"]}},
+            r"track.stochastic.components\[0\] must be one of",
+        ),
+        (
+            {"stochastic": {"spectrum": "german-high", "wavelength_min_m": 50, "wavelength_max_m": 20}},
+            f"{S}.wavelength_max_m must be > 50",
+        ),
         ({"stochastic": {"spectrum": "german-high", "seed": 1.5}}, f"{S}.seed must be an integer"),
     ],
 )

@@ -52,8 +52,15 @@ def free_wheelset_wavelength_m(params: ContactParameters, speed_mps: float, y0_m
     assert np.allclose(c.normal_force_N * cos_g, static_wheel_load_N(), rtol=1e-9)  # loads held
     periods = 4
     t_end = periods * klingel_wavelength_m(lam, r0, b0) / speed_mps
-    sol = solve_ivp(rhs, (0.0, t_end), [y0_m, 0.0, 0.0, 0.0], method="Radau", rtol=1e-8,
-                    atol=[1e-10, 1e-10, 1e-9, 1e-9], dense_output=True)
+    sol = solve_ivp(
+        rhs,
+        (0.0, t_end),
+        [y0_m, 0.0, 0.0, 0.0],
+        method="Radau",
+        rtol=1e-8,
+        atol=[1e-10, 1e-10, 1e-9, 1e-9],
+        dense_output=True,
+    )
     assert sol.success
     t = np.linspace(0.0, t_end, 20001)
     y = sol.sol(t)[0]

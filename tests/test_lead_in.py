@@ -25,8 +25,11 @@ def test_lead_in_ramps_from_zero_to_the_full_irregularity_with_consistent_deriva
 
 
 def test_track_model_lead_in_starts_at_the_front_wheelset() -> None:
-    config = {"speed_mps": 10.0, "start_position_m": 5.0,
-              "track": {"lead_in_m": 10.0, "vertical": {"amplitude_m": 0.01, "wavelength_m": 7.5}}}
+    config = {
+        "speed_mps": 10.0,
+        "start_position_m": 5.0,
+        "track": {"lead_in_m": 10.0, "vertical": {"amplitude_m": 0.01, "wavelength_m": 7.5}},
+    }
     model = TrackModel.from_config(config)
     offset, rate = model.rail_motion(0.0)
     assert np.all(offset == 0.0) and np.all(rate == 0.0)  # the whole vehicle on undisturbed track

@@ -41,10 +41,13 @@ class _WebSocket:
                     raise
                 time.sleep(0.02)
         key = base64.b64encode(os.urandom(16)).decode()
-        self.sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
-                           f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
-                           "Sec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n"
-                           ).encode())
+        self.sock.sendall(
+            (
+                f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+                f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+                "Sec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n"
+            ).encode()
+        )
         response = b""
         while b"\r\n\r\n" not in response:
             response += self.sock.recv(4096)
@@ -71,8 +74,11 @@ class _WebSocket:
 
     def send_text(self, text: str) -> None:
         data, mask = text.encode(), os.urandom(4)
-        header = bytes([0x81]) + (bytes([0x80 | len(data)]) if len(data) < 126
-                                  else bytes([0x80 | 126]) + struct.pack(">H", len(data)))
+        header = bytes([0x81]) + (
+            bytes([0x80 | len(data)])
+            if len(data) < 126
+            else bytes([0x80 | 126]) + struct.pack(">H", len(data))
+        )
         self.sock.sendall(header + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data)))
 
 
@@ -80,9 +86,20 @@ def test_live_run_advertises_the_recorded_topics_and_streams_them(tmp_path: Path
     port = _free_port()
     out = tmp_path / "live.mcap"
     results: list = []
-    run = threading.Thread(target=lambda: results.append(execute(RunOptions(
-        "default", ["run.communication_step_s=0.001", "run.substeps=5", "run.track_length_m=60"],
-        out=out, progress=False, transport="direct", live_port=port))))
+    run = threading.Thread(
+        target=lambda: results.append(
+            execute(
+                RunOptions(
+                    "default",
+                    ["run.communication_step_s=0.001", "run.substeps=5", "run.track_length_m=60"],
+                    out=out,
+                    progress=False,
+                    transport="direct",
+                    live_port=port,
+                )
+            )
+        )
+    )
     run.start()
     try:
         ws = _WebSocket(port, time.monotonic() + 30)
@@ -94,14 +111,17 @@ def test_live_run_advertises_the_recorded_topics_and_streams_them(tmp_path: Path
                 message = json.loads(payload)
                 if message.get("op") == "advertise":
                     topics.update({c["topic"]: c["id"] for c in message["channels"]})
-        ws.send_text(json.dumps({"op": "subscribe", "subscriptions": [
-            {"id": 1, "channelId": topics["/vehicle/carbody"]}]}))
+        ws.send_text(
+            json.dumps(
+                {"op": "subscribe", "subscriptions": [{"id": 1, "channelId": topics["/vehicle/carbody"]}]}
+            )
+        )
         while True:  # the first binary frame is a message of the subscribed channel
             opcode, payload = ws.frame()
             if opcode == 2:
                 break
         assert payload[0] == 1  # messageData: opcode, subscription id, log time, the message
-        body = np.frombuffer(payload[1 + 4 + 8:], dtype=cdr.layout(VEHICLE_BODY).dtype)[0]
+        body = np.frombuffer(payload[1 + 4 + 8 :], dtype=cdr.layout(VEHICLE_BODY).dtype)[0]
         assert body["z"] == pytest.approx(-0.19, abs=0.01)  # the car body at static equilibrium
     finally:
         run.join(120)
@@ -118,9 +138,24 @@ def test_a_live_port_in_use_is_one_line_and_no_file(tmp_path: Path) -> None:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        proc = subprocess.run([sys.executable, "-m", "orchestrator", "run", "default", "--out", str(out),
-                               "--live", str(port), "--set", "run.track_length_m=1"],
-                              capture_output=True, text=True, timeout=120)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "orchestrator",
+                "run",
+                "default",
+                "--out",
+                str(out),
+                "--live",
+                str(port),
+                "--set",
+                "run.track_length_m=1",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.strip().count("\n") == 0 and f"--live port {port}" in proc.stderr
     assert "Traceback" not in proc.stderr

@@ -25,8 +25,7 @@ STEPS = 120  # 1.2 s: through the lead-in onto the irregularity, both contact st
 
 
 def _trajectory(fmu_path: Path, matrices, scheme: str, step_s: float = 0.01, steps: int = STEPS):
-    scenario = load_scenario("mode1-lateral", [f"run.communication_step_s={step_s}",
-                                               "run.substeps=20"])
+    scenario = load_scenario("mode1-lateral", [f"run.communication_step_s={step_s}", "run.substeps=20"])
     M, _, K = matrices
     with VehicleFMU(fmu_path) as fmu:
         fmu.set_parameters({"substeps": scenario.run["substeps"]})
@@ -43,7 +42,8 @@ def _trajectory(fmu_path: Path, matrices, scheme: str, step_s: float = 0.01, ste
 
 @pytest.mark.parametrize("scheme", ["newmark", "explicit"])
 def test_each_scheme_moves_the_vehicle_and_measures_its_interface_residual(
-        fmu3_path: Path, vehicle_matrices, scheme: str) -> None:
+    fmu3_path: Path, vehicle_matrices, scheme: str
+) -> None:
     step_s = 0.01 if scheme == "newmark" else 0.001  # the explicit master is stable only at short H
     records = _trajectory(fmu3_path, vehicle_matrices, scheme, step_s)
     for r in records:
@@ -59,21 +59,23 @@ def test_each_scheme_moves_the_vehicle_and_measures_its_interface_residual(
 
 
 def test_the_iterative_scheme_iterates_to_its_tolerance_and_stays_with_newmark(
-        fmu3_path: Path, vehicle_matrices) -> None:
+    fmu3_path: Path, vehicle_matrices
+) -> None:
     iterative = _trajectory(fmu3_path, vehicle_matrices, "iterative", steps=60)
     newmark = _trajectory(fmu3_path, vehicle_matrices, "newmark", steps=60)
     # each step accepted within the tolerance, or at the iteration limit (20 by default)
-    assert all(r.cosim["interface_residual"] <= 1.0 or r.cosim["iterations"] == 20
-               for r in iterative)
+    assert all(r.cosim["interface_residual"] <= 1.0 or r.cosim["iterations"] == 20 for r in iterative)
     assert max(r.cosim["iterations"] for r in iterative) > 1  # it did iterate
     scale = np.abs(np.array([r.outputs[:25] for r in newmark])).max()
-    worst = max(float(np.abs(a.outputs[:25] - b.outputs[:25]).max())
-                for a, b in zip(iterative, newmark, strict=True))
+    worst = max(
+        float(np.abs(a.outputs[:25] - b.outputs[:25]).max()) for a, b in zip(iterative, newmark, strict=True)
+    )
     assert worst < 1e-2 * scale  # both couple the same dynamics; neither is the other's twin
 
 
-def test_the_fmi2_build_gives_the_fmi3_builds_trajectory(fmu2_path: Path, fmu3_path: Path,
-                                                         vehicle_matrices) -> None:
+def test_the_fmi2_build_gives_the_fmi3_builds_trajectory(
+    fmu2_path: Path, fmu3_path: Path, vehicle_matrices
+) -> None:
     fmi2 = _trajectory(fmu2_path, vehicle_matrices, "newmark")
     fmi3 = _trajectory(fmu3_path, vehicle_matrices, "newmark")
     for a, b in zip(fmi2, fmi3, strict=True):  # the same model code behind either interface
@@ -94,8 +96,9 @@ def test_an_fmu_error_in_the_compiled_step_raises_with_the_fmus_message(fmu3_pat
             step.step(contact, start, np.zeros((2, 4, 4)), 0)
 
 
-def test_kernels_that_cannot_be_built_are_one_command_error(tmp_path: Path,
-                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+def test_kernels_that_cannot_be_built_are_one_command_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setenv("RAILCOSIM_CACHE", str(tmp_path))  # nothing cached: it must compile
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     monkeypatch.setattr(native, "_state", {})
@@ -117,8 +120,9 @@ def test_a_recording_takes_the_contact_values_as_it_takes_their_contact_result()
     q = offset + model.static_relative_displacement()
     q[2, 0] += 1e-3  # wheelset 3 lifted: both contact states
     values = ContactValues.of(model.evaluate(4, 0.3, 0.31, q, rate))
-    fresh = ContactValues(values.step, values.time_s, values.end_time_s, values.values.copy(),
-                          values.in_contact.copy())  # as the reply reader makes them
+    fresh = ContactValues(
+        values.step, values.time_s, values.end_time_s, values.values.copy(), values.in_contact.copy()
+    )  # as the reply reader makes them
     from_values = contact_buffer(fresh).copy()
     assert from_values.tobytes() == contact_buffer(fresh.result()).tobytes()
     assert not fresh.in_contact.all() and fresh.in_contact.any()
@@ -134,14 +138,17 @@ def test_a_run_over_zenoh_records_the_messages_of_a_direct_run(tmp_path: Path) -
 
     def messages(path: Path) -> list[tuple[str, int, bytes]]:
         with open(path, "rb") as f:
-            return [(c.topic, m.log_time, m.data)
-                    for _, c, m in make_reader(f).iter_messages(log_time_order=False)
-                    if c.topic != "/cosim/step"]  # durations differ from run to run
+            return [
+                (c.topic, m.log_time, m.data)
+                for _, c, m in make_reader(f).iter_messages(log_time_order=False)
+                if c.topic != "/cosim/step"
+            ]  # durations differ from run to run
 
     overrides = ["run.track_length_m=4"]
     zenoh = execute(RunOptions("default", overrides, out=tmp_path / "z.mcap", progress=False))
-    direct = execute(RunOptions("default", overrides, out=tmp_path / "d.mcap", transport="direct",
-                                progress=False))
+    direct = execute(
+        RunOptions("default", overrides, out=tmp_path / "d.mcap", transport="direct", progress=False)
+    )
     assert zenoh.ok and direct.ok and zenoh.steps_done == direct.steps_done > 20
     got, want = messages(tmp_path / "z.mcap"), messages(tmp_path / "d.mcap")
     assert len(got) == len(want) and got == want

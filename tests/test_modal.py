@@ -70,8 +70,9 @@ def test_table3_to_every_printed_digit(free, vehicle_matrices) -> None:
 
 
 def test_table4_critical_speeds_and_amplification(free) -> None:
-    for mode, wavelength, kmh, rd, rv in zip(free.modes, PAPER_WAVELENGTHS_M, TABLE4_KMH,
-                                             TABLE4_RD, TABLE4_RV, strict=True):
+    for mode, wavelength, kmh, rd, rv in zip(
+        free.modes, PAPER_WAVELENGTHS_M, TABLE4_KMH, TABLE4_RD, TABLE4_RV, strict=True
+    ):
         assert round(mode.critical_speed_kmh[f"{wavelength:g}"]) == kmh
         assert f"{mode.R_D_rounded_zeta:.3f}" == f"{rd:.3f}"
         assert f"{mode.R_V_rounded_zeta:.3f}" == f"{rv:.3f}"
@@ -115,24 +116,50 @@ def test_heavier_car_body_lowers_its_bounce_frequency(free) -> None:
 
 
 def test_modal_json_command_prints_the_design_object() -> None:
-    out = subprocess.run([sys.executable, "-m", "orchestrator", "modal", "--json",
-                          "--wavelength", "7.5", "--wavelength", "12"],
-                         capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator",
+            "modal",
+            "--json",
+            "--wavelength",
+            "7.5",
+            "--wavelength",
+            "12",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     data = json.loads(out)
     assert data["rigid_body_modes"] == 5
     assert len(data["modes"]) == 10
-    keys = {"n", "omega_n", "omega_d", "f_n", "f_d", "T_n", "T_d", "zeta", "multiplicity",
-            "dominant_dofs", "R_D", "R_V", "critical_speed_kmh"}
+    keys = {
+        "n",
+        "omega_n",
+        "omega_d",
+        "f_n",
+        "f_d",
+        "T_n",
+        "T_d",
+        "zeta",
+        "multiplicity",
+        "dominant_dofs",
+        "R_D",
+        "R_V",
+        "critical_speed_kmh",
+    }
     for mode in data["modes"]:
         assert keys <= set(mode)
         assert set(mode["critical_speed_kmh"]) == {"7.5", "12"}
-        assert mode["critical_speed_kmh"]["12"] == pytest.approx(
-            mode["omega_d"] * 12 / (2 * math.pi) * 3.6)
+        assert mode["critical_speed_kmh"]["12"] == pytest.approx(mode["omega_d"] * 12 / (2 * math.pi) * 3.6)
 
 
 def test_modal_text_tables_look_like_the_paper() -> None:
-    out = subprocess.run([sys.executable, "-m", "orchestrator", "modal"],
-                         capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "orchestrator", "modal"], capture_output=True, text=True, check=True
+    ).stdout
     assert "Table 3" in out and "Table 4" in out
     assert "13.923" in out and "6.118" in out
     assert "5 rigid-body modes" in out
@@ -140,8 +167,11 @@ def test_modal_text_tables_look_like_the_paper() -> None:
 
 
 def test_modal_bad_parameter_is_a_clear_error() -> None:
-    proc = subprocess.run([sys.executable, "-m", "orchestrator", "modal", "--param",
-                           "secondary.k=-5"], capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "orchestrator", "modal", "--param", "secondary.k=-5"],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2
     assert "'secondary.k'" in proc.stderr and "Traceback" not in proc.stderr
 
@@ -159,8 +189,11 @@ def test_on_track_contact_removes_rigid_modes_and_sets_wheelset_bounce() -> None
     assert static_wheel_load_N(M, 9.81) == pytest.approx((49120 + 2 * 11000 + 4 * 1500) * 9.81 / 8)
     k_hertz = linearised_normal_stiffness(info["static_wheel_load_N"], ContactParameters())
     # wheelset bounce: two Hertz springs and two primary springs against the wheelset mass
-    bounce = next(m for m in track.modes if m.dominant_dofs[0].endswith(".z")
-                  and m.dominant_dofs[0].startswith("wheelset"))
+    bounce = next(
+        m
+        for m in track.modes
+        if m.dominant_dofs[0].endswith(".z") and m.dominant_dofs[0].startswith("wheelset")
+    )
     assert bounce.omega_n == pytest.approx(math.sqrt((2 * k_hertz + 2 * 1637275) / 1500), rel=2e-3)
     # car body bounce: secondary and primary stages in series under the car body (bogies light)
     series = 1 / (1 / (4 * 875655) + 1 / (8 * 1637275))
@@ -170,8 +203,12 @@ def test_on_track_contact_removes_rigid_modes_and_sets_wheelset_bounce() -> None
 
 
 def test_modal_on_track_json_reports_both_analyses() -> None:
-    out = subprocess.run([sys.executable, "-m", "orchestrator", "modal", "--json", "--on-track"],
-                         capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "orchestrator", "modal", "--json", "--on-track"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     data = json.loads(out)
     assert data["rigid_body_modes"] == 5 and data["on_track"]["rigid_body_modes"] == 0
     assert data["on_track"]["hertz_stiffness_N_per_m"] == pytest.approx(1.416e9, rel=0.01)

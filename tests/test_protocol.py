@@ -298,9 +298,22 @@ def _mutations(data: bytes, rng: np.random.Generator) -> list[bytes]:
     """The message itself and many broken or foreign variants of it: every header field changed,
     truncation and extension, non-finite and overflowing values, flags other than 0/1."""
     out = [data, data[:-8], data + b"\0" * 8, data[: p.HEADER_SIZE], b""]
-    for name, value in (("magic", b"XXXX"), ("version", 2), ("kind", 1), ("kind", 3), ("kind", 4),
-                        ("kind", 5), ("digest", 1), ("step", 4), ("time", 3_500_000), ("end", 2_000_000),
-                        ("end", 9_000_000), ("seq", 12), ("size", 255), ("size", 2239)):
+    for name, value in (
+        ("magic", b"XXXX"),
+        ("version", 2),
+        ("kind", 1),
+        ("kind", 3),
+        ("kind", 4),
+        ("kind", 5),
+        ("digest", 1),
+        ("step", 4),
+        ("time", 3_500_000),
+        ("end", 2_000_000),
+        ("end", 9_000_000),
+        ("seq", 12),
+        ("size", 255),
+        ("size", 2239),
+    ):
         out.append(patch_header(data, **{name: value}))
     n_values = (len(data) - p.HEADER_SIZE) // 8
     for bad in (np.nan, np.inf, -np.inf, 1e308, 0.5, -0.0, 2.0):
@@ -347,8 +360,12 @@ def test_reply_reader_accepts_only_the_awaited_reply_and_reads_the_documented_la
             except p.ProtocolError:
                 assert fast is None
                 continue
-            awaited = (header.step, header.time_ns, header.end_time_ns, header.seq) == (7, 7_000_000,
-                                                                                       8_000_000, 42)
+            awaited = (header.step, header.time_ns, header.end_time_ns, header.seq) == (
+                7,
+                7_000_000,
+                8_000_000,
+                42,
+            )
             if not awaited:
                 assert fast is None  # a reply, but not to this request
                 continue

@@ -33,24 +33,36 @@ CDR_TOPICS = (
     *(f"/vehicle/wheelset{w}" for w in range(1, 5)),
     *(f"/contact/wheelset{w}" for w in range(1, 5)),
     *(f"/track/wheelset{w}" for w in range(1, 5)),
-    "/cosim/step", "/indices", "/tf",
+    "/cosim/step",
+    "/indices",
+    "/tf",
 )
 DT_NS = 10_000_000
-SCENARIO = {"run": {"speed_kmh": 72.0, "communication_step_s": DT_NS * 1e-9, "track_length_m": 300.0,
-                    "coupling": "newmark"}, "track": {"vertical": {"amplitude_m": 0.01}}}
+SCENARIO = {
+    "run": {
+        "speed_kmh": 72.0,
+        "communication_step_s": DT_NS * 1e-9,
+        "track_length_m": 300.0,
+        "coupling": "newmark",
+    },
+    "track": {"vertical": {"amplitude_m": 0.01}},
+}
 MODAL = {"rigid_body_modes": 5, "modes": [{"n": 1, "f_n": 0.97, "zeta": 0.06}]}
 VERSIONS = {"railcosim": "0.1.0", "fmu": "abc123"}
 
 
 def cosim_of(k: int) -> dict[str, float | int]:
-    return {"exchange_rtt_us": 100.0 + k, "fmu_step_us": 30.5, "interface_residual": 1e-9 * k,
-            "iterations": 1 + k % 3}
+    return {
+        "exchange_rtt_us": 100.0 + k,
+        "fmu_step_us": 30.5,
+        "interface_residual": 1e-9 * k,
+        "iterations": 1 + k % 3,
+    }
 
 
 def write_run(path: Path, steps: int, **kwargs: Any) -> Recorder:
     calc = IndexCalculator(DT_NS * 1e-9, 20.0, np.full((4, 2), STATIC_WHEEL_LOAD_N))
-    rec = Recorder(path, scenario=SCENARIO, modal=MODAL, versions=VERSIONS, index_calculator=calc,
-                   **kwargs)
+    rec = Recorder(path, scenario=SCENARIO, modal=MODAL, versions=VERSIONS, index_calculator=calc, **kwargs)
     for k in range(steps):
         outputs, contact = synthetic_step(k)
         rec.record_step(k, k * DT_NS, outputs, contact, cosim_of(k), track_position_m=20.0 * k * 0.01)
@@ -101,8 +113,9 @@ def test_fields_carry_the_step_data(recorded: tuple[Path, int]) -> None:
     assert c["left.in_contact"].dtype == np.bool_
     np.testing.assert_array_equal(c["left.in_contact"], [x.in_contact[1, 0] for x in contacts])
     np.testing.assert_array_equal(c["generalized.moment_yaw"], [x.generalized_force[1, 3] for x in contacts])
-    np.testing.assert_array_equal(rec["/track/wheelset4"]["right.lateral"],
-                                  [x.irregularity_m[3, 1, 1] for x in contacts])
+    np.testing.assert_array_equal(
+        rec["/track/wheelset4"]["right.lateral"], [x.irregularity_m[3, 1, 1] for x in contacts]
+    )
     cs = rec["/cosim/step"]
     np.testing.assert_array_equal(cs["step"], np.arange(steps))
     np.testing.assert_array_equal(cs["time"], np.arange(steps) * DT_NS * 1e-9)
@@ -143,8 +156,23 @@ def test_payloads_decode_alike_with_the_libraries_decoders(recorded: tuple[Path,
 # -- what the viewers' parsers accept (Lichtblick 1.28: @lichtblick/mcap-support parseChannel,
 # @foxglove/rosmsg's ros2msg grammar, @foxglove/rosmsg2-serialization's reader) ------------------
 
-ROS2_PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
-                   "int32", "uint32", "int64", "uint64", "string", "wstring"}
+ROS2_PRIMITIVES = {
+    "bool",
+    "byte",
+    "char",
+    "float32",
+    "float64",
+    "int8",
+    "uint8",
+    "int16",
+    "uint16",
+    "int32",
+    "uint32",
+    "int64",
+    "uint64",
+    "string",
+    "wstring",
+}
 NAME = re.compile(r"[a-zA-Z][a-zA-Z0-9_]*")
 TYPE = re.compile(r"(?P<base>[a-zA-Z][a-zA-Z0-9_]*(?:/(?:msg/)?[a-zA-Z][a-zA-Z0-9_]*)?)(?P<array>\[\d*\])?")
 NUMERIC = ROS2_PRIMITIVES - {"string", "wstring"}
@@ -200,8 +228,9 @@ def test_every_channel_follows_the_viewers_rules(recorded: tuple[Path, int]) -> 
     for channel in summary.channels.values():
         schema = summary.schemas[channel.schema_id]
         text = schema.data.decode() if schema.encoding == "ros2msg" else ""
-        assert viewer_problems(schema.name, schema.encoding, channel.message_encoding, text) == [], \
+        assert viewer_problems(schema.name, schema.encoding, channel.message_encoding, text) == [], (
             channel.topic
+        )
     # the 3D panel takes transforms only under the names it knows
     names = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
     assert names["/tf"] == "foxglove_msgs/msg/FrameTransforms"
@@ -393,8 +422,12 @@ CHILD = textwrap.dedent("""
 def test_recover_after_kill_9_loses_at_most_the_last_flush_interval(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    child = subprocess.Popen([sys.executable, "-c", CHILD, str(path), str(Path(__file__).parent)],
-                             stdout=subprocess.PIPE, text=True, env=env)
+    child = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(path), str(Path(__file__).parent)],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     recorded = 0
     deadline = time.monotonic() + 120.0
     try:
@@ -428,16 +461,28 @@ def test_railcosim_recover_makes_a_part_file_a_recording(tmp_path: Path) -> None
     part = tmp_path / "killed.mcap.part"
     part.write_bytes(rec.part_path.read_bytes())
     rec.close()
-    done = subprocess.run([sys.executable, "-m", "orchestrator", "recover", str(part)],
-                          capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-m", "orchestrator", "recover", str(part)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
     assert _steps_in(tmp_path / "killed.mcap") == 150
-    again = subprocess.run([sys.executable, "-m", "orchestrator", "recover", str(part)],
-                           capture_output=True, text=True, timeout=120)
+    again = subprocess.run(
+        [sys.executable, "-m", "orchestrator", "recover", str(part)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert again.returncode == 2 and "exists; pass --force" in again.stderr
     junk = tmp_path / "junk.part"
     junk.write_bytes(b"not an mcap file")
-    bad = subprocess.run([sys.executable, "-m", "orchestrator", "recover", str(junk)],
-                         capture_output=True, text=True, timeout=120)
+    bad = subprocess.run(
+        [sys.executable, "-m", "orchestrator", "recover", str(junk)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert bad.returncode == 2 and "nothing to recover" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "junk.mcap").exists()

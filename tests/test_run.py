@@ -22,11 +22,13 @@ from orchestrator.recording import read_json_metadata, read_recording
 from orchestrator.run import RunOptions, execute
 from orchestrator.scenario import ScenarioError, load_scenario, packaged_scenarios
 
-TOPICS = ({f"/vehicle/{b}" for b in ("carbody", "bogie1", "bogie2")}
-          | {f"/vehicle/wheelset{w}" for w in range(1, 5)}
-          | {f"/contact/wheelset{w}" for w in range(1, 5)}
-          | {f"/track/wheelset{w}" for w in range(1, 5)}
-          | {"/cosim/step", "/indices", "/tf", "/scene"})
+TOPICS = (
+    {f"/vehicle/{b}" for b in ("carbody", "bogie1", "bogie2")}
+    | {f"/vehicle/wheelset{w}" for w in range(1, 5)}
+    | {f"/contact/wheelset{w}" for w in range(1, 5)}
+    | {f"/track/wheelset{w}" for w in range(1, 5)}
+    | {"/cosim/step", "/indices", "/tf", "/scene"}
+)
 
 
 def _read(path: Path) -> tuple[dict[str, list[int]], dict[str, dict[str, np.ndarray]], dict]:
@@ -70,16 +72,25 @@ def test_a_monolithic_run_is_recorded_like_a_cosimulation_and_agrees_with_it(tmp
     from orchestrator.compare import relative_errors, trace_from_recording
 
     overrides = ["run.track_length_m=20"]
-    mono = execute(RunOptions("default", [*overrides, "run.coupling=monolithic"], out=tmp_path / "m.mcap",
-                              transport="direct", progress=False))
-    cosim = execute(RunOptions("default", overrides, out=tmp_path / "c.mcap", transport="direct",
-                               progress=False))
+    mono = execute(
+        RunOptions(
+            "default",
+            [*overrides, "run.coupling=monolithic"],
+            out=tmp_path / "m.mcap",
+            transport="direct",
+            progress=False,
+        )
+    )
+    cosim = execute(
+        RunOptions("default", overrides, out=tmp_path / "c.mcap", transport="direct", progress=False)
+    )
     assert mono.ok and cosim.ok, (mono.message, cosim.message)
     assert mono.steps_done == cosim.steps_done == mono.steps_planned
     times, _, _ = _read(tmp_path / "m.mcap")
     assert set(times) == TOPICS
-    errors = relative_errors(trace_from_recording(tmp_path / "c.mcap"),
-                             trace_from_recording(tmp_path / "m.mcap"))
+    errors = relative_errors(
+        trace_from_recording(tmp_path / "c.mcap"), trace_from_recording(tmp_path / "m.mcap")
+    )
     assert 0.0 < max(errors.values()) < 1e-2  # the coupling error, as railcosim bench reports it
 
 
@@ -92,8 +103,9 @@ def test_no_irregularity_keeps_the_vehicle_in_equilibrium(tmp_path: Path) -> Non
     _, fields, _ = _read(out)
     worst = 0.0
     for topic in (t for t in TOPICS if t.startswith("/vehicle/")):
-        worst = max(worst, *(float(np.abs(v).max()) for k, v in fields[topic].items()
-                             if k.endswith("_accel")))
+        worst = max(
+            worst, *(float(np.abs(v).max()) for k, v in fields[topic].items() if k.endswith("_accel"))
+        )
     assert worst < 1e-6
 
 
@@ -118,8 +130,21 @@ def test_bad_scenario_values_are_named(override: str, named: str) -> None:
 
 def test_bad_scenario_writes_nothing_and_exits_2(tmp_path: Path) -> None:
     out = tmp_path / "never.mcap"
-    proc = subprocess.run([sys.executable, "-m", "orchestrator", "run", "default", "--out", str(out),
-                           "--set", "run.coupling=sideways"], capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator",
+            "run",
+            "default",
+            "--out",
+            str(out),
+            "--set",
+            "run.coupling=sideways",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2
     assert "run.coupling" in proc.stderr and "Traceback" not in proc.stderr
     assert not out.exists() and not list(tmp_path.iterdir())
@@ -135,8 +160,16 @@ def test_existing_recording_is_not_overwritten_without_force(tmp_path: Path) -> 
 
 def test_every_packaged_scenario_loads() -> None:
     names = packaged_scenarios()
-    expected = {"default", "mode1-lateral", "mode2-bounce", "mode3-pitch", "mode4-bogie-roll",
-                "mode5-yaw", "mode6-roll", "mode7-bogie-pitch"}
+    expected = {
+        "default",
+        "mode1-lateral",
+        "mode2-bounce",
+        "mode3-pitch",
+        "mode4-bogie-roll",
+        "mode5-yaw",
+        "mode6-roll",
+        "mode7-bogie-pitch",
+    }
     assert expected <= set(names)
     assert any(name.startswith("stochastic") for name in names)
     for name in names:
@@ -148,9 +181,20 @@ def test_every_packaged_scenario_loads() -> None:
 
 def test_diverging_run_stops_with_a_valid_recording(tmp_path: Path) -> None:
     out = tmp_path / "diverge.mcap"
-    result = execute(RunOptions("default", ["run.coupling=explicit", "run.communication_step_s=0.005",
-                                            "run.substeps=25", "run.track_length_m=30"],
-                                out=out, transport="direct", progress=False))
+    result = execute(
+        RunOptions(
+            "default",
+            [
+                "run.coupling=explicit",
+                "run.communication_step_s=0.005",
+                "run.substeps=25",
+                "run.track_length_m=30",
+            ],
+            out=out,
+            transport="direct",
+            progress=False,
+        )
+    )
     assert result.status == "diverged" and not result.ok
     assert 0 < result.steps_done < result.steps_planned
     assert "diverged" in result.message and "communication_step_s" in result.message
@@ -188,9 +232,20 @@ def test_run_stops_when_the_track_service_stops_answering(tmp_path: Path) -> Non
     out = tmp_path / "stalled.mcap"
     try:
         t0 = time.monotonic()
-        result = execute(RunOptions("default", ["run.track_length_m=10", "run.service_timeout_s=1.0",
-                                                "run.communication_step_s=0.001", "run.substeps=10"],
-                                    out=out, connect=[endpoint], progress=False))
+        result = execute(
+            RunOptions(
+                "default",
+                [
+                    "run.track_length_m=10",
+                    "run.service_timeout_s=1.0",
+                    "run.communication_step_s=0.001",
+                    "run.substeps=10",
+                ],
+                out=out,
+                connect=[endpoint],
+                progress=False,
+            )
+        )
         elapsed = time.monotonic() - t0
     finally:
         released.set()
@@ -207,9 +262,13 @@ def test_run_stops_when_the_track_service_stops_answering(tmp_path: Path) -> Non
 @pytest.mark.integration
 def test_ctrl_c_stops_the_run_and_keeps_the_recording(tmp_path: Path) -> None:
     out = tmp_path / "interrupted.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", "default", "--out", str(out),
-                             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "orchestrator", "run", "default", "--out", str(out), "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     part = out.with_suffix(".mcap.part")
     deadline = time.monotonic() + 60
     while not (part.exists() and part.stat().st_size > 200_000) and time.monotonic() < deadline:
@@ -227,7 +286,9 @@ def test_ctrl_c_stops_the_run_and_keeps_the_recording(tmp_path: Path) -> None:
 def test_a_vehicle_fmu_without_the_interface_is_refused_with_what_is_missing(tmp_path: Path) -> None:
     fmu = tmp_path / "other.fmu"
     with zipfile.ZipFile(fmu, "w") as zf:
-        zf.writestr("modelDescription.xml", """<?xml version="1.0" encoding="UTF-8"?>
+        zf.writestr(
+            "modelDescription.xml",
+            """<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription fmiVersion="3.0" modelName="other" instantiationToken="{x}">
   <CoSimulation modelIdentifier="other"/>
   <ModelVariables>
@@ -235,10 +296,17 @@ def test_a_vehicle_fmu_without_the_interface_is_refused_with_what_is_missing(tmp
     <Float64 name="carbody.z" valueReference="1" causality="input" variability="continuous" start="0"/>
   </ModelVariables>
   <ModelStructure/>
-</fmiModelDescription>""")
+</fmiModelDescription>""",
+        )
     with pytest.raises(CommandError) as err:
-        execute(RunOptions("default", [f'vehicle.fmu="{fmu}"', "run.track_length_m=1"],
-                           out=tmp_path / "x.mcap", progress=False))
+        execute(
+            RunOptions(
+                "default",
+                [f'vehicle.fmu="{fmu}"', "run.track_length_m=1"],
+                out=tmp_path / "x.mcap",
+                progress=False,
+            )
+        )
     text = str(err.value)
     assert "missing variables" in text and "wheelset1.force_z" in text
     assert "carbody.z: is input Float64, expected output Float64" in text
@@ -248,8 +316,15 @@ def test_a_vehicle_fmu_without_the_interface_is_refused_with_what_is_missing(tmp
 def test_another_fmu_with_the_interface_runs(tmp_path: Path, fmu3_path: Path) -> None:
     copy = tmp_path / "my_vehicle.fmu"
     copy.write_bytes(fmu3_path.read_bytes())
-    result = execute(RunOptions("default", [f'vehicle.fmu="{copy}"', "run.track_length_m=1"],
-                                out=tmp_path / "mine.mcap", transport="direct", progress=False))
+    result = execute(
+        RunOptions(
+            "default",
+            [f'vehicle.fmu="{copy}"', "run.track_length_m=1"],
+            out=tmp_path / "mine.mcap",
+            transport="direct",
+            progress=False,
+        )
+    )
     assert result.ok
 
 
@@ -295,8 +370,15 @@ def test_a_run_failing_in_its_set_up_leaves_no_file_and_no_recorder_process(tmp_
     out = tmp_path / "new-dir" / "never.mcap"
     before = _live_children()
     with pytest.raises(CommandError, match="track service at"):
-        execute(RunOptions("default", ["run.service_timeout_s=0.5"], out=out, progress=False,
-                           connect=[f"tcp/127.0.0.1:{port}"]))
+        execute(
+            RunOptions(
+                "default",
+                ["run.service_timeout_s=0.5"],
+                out=out,
+                progress=False,
+                connect=[f"tcp/127.0.0.1:{port}"],
+            )
+        )
     assert not list(tmp_path.iterdir())
     assert _live_children() - before == set()  # no recorder process left, forked or spawned
 
@@ -317,8 +399,11 @@ def test_a_users_observer_is_told_of_every_recorded_step(tmp_path: Path) -> None
 
     mine = CarbodyAcceleration()
     out = tmp_path / "watched.mcap"
-    result = execute(RunOptions("default", ["run.track_length_m=5"], out=out, transport="direct",
-                                progress=False, observers=[mine]))
+    result = execute(
+        RunOptions(
+            "default", ["run.track_length_m=5"], out=out, transport="direct", progress=False, observers=[mine]
+        )
+    )
     assert result.ok
     assert mine.steps == list(range(result.steps_done + 1))  # every step and the end state
     np.testing.assert_array_equal(mine.z_accel, read_recording(out)["/vehicle/carbody"]["z_accel"])

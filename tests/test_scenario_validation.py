@@ -23,49 +23,70 @@ def test_schema_documents_are_valid_draft_2020_12(name: str) -> None:
     assert schema.document(name)["$schema"] == "https://json-schema.org/draft/2020-12/schema"
 
 
-@pytest.mark.parametrize(("override", "says"), [
-    ("run.speed_kmh=-10", "run.speed_kmh must be in (0, 500] km/h, got -10"),
-    ("run.speed_kmh=501", "run.speed_kmh must be in (0, 500] km/h, got 501"),
-    ('run.speed_kmh="fast"', "run.speed_kmh must be a number, got str 'fast'"),
-    ("run.speeed_kmh=10", "run.speeed_kmh is not a known key (known: speed_kmh, track_length_m,"),
-    ('run.coupling="sideways"', "run.coupling must be one of 'newmark', 'explicit', 'iterative', "
-                                "'monolithic', got 'sideways'"),
-    ("run.substeps=0", "run.substeps must be an integer in [1, 10000], got 0"),
-    ("run.substeps=2.0", "run.substeps must be an integer, got float 2.0"),
-    ("run.communication_step_s=0.5", "run.communication_step_s must be in (0, 0.1] s, got 0.5"),
-    ("run.communication_step_s=1.5e-10", "run.communication_step_s must be a whole number of nanoseconds"),
-    ("run.service_timeout_s=0", "run.service_timeout_s must be in (0, 3600] s, got 0"),
-    ("run.track_length_m=0", "run.track_length_m must be > 0, got 0"),
-    ("run.start_position_m=inf", "run.start_position_m must be finite, got inf"),
-    ("run.start_position_m=nan", "run.start_position_m must be a number, got float nan"),
-    ("run.busy_wait=1", "run.busy_wait must be true or false, got int 1"),
-    ("run=3", "run must be a table, got int 3"),
-    ("bogus=1", "bogus is not a known key (known: name, description, run, track, contact, vehicle, output)"),
-    ("output.max_size_mb=0", "output.max_size_mb must be > 0, got 0"),
-    ("output.colour=1", "output.colour is not a known key (known: path, record, max_size_mb)"),
-    ("vehicle.fmu=3", "vehicle.fmu must be a string, got int 3"),
-    ('vehicle.parameters."carbody.m"=inf', 'vehicle.parameters."carbody.m" must be finite, got inf'),
-    ('vehicle.parameters."carbody.m"="heavy"', 'vehicle.parameters."carbody.m" must be a number'),
-    ('vehicle.parameters."carbody.mass"=1.0', "the vehicle FMU has no parameter 'carbody.mass'"),
-    ("track.vertical.amplitude_m=-1", "track.vertical.amplitude_m must be >= 0, got -1"),
-    ("track.vertical.wavelength_m=0", "track.vertical.wavelength_m must be > 0, got 0"),
-    ("track.gauge=3", "track.gauge must be a table or a list of tables, got int 3"),
-    ("track.lateral=[]", "track.lateral must be a non-empty list, got []"),
-    ('track.lateral=[{amplitude_m=1, wavelength_m=2}, {amplitude_m="x", wavelength_m=2}]',
-     "track.lateral[1].amplitude_m must be a number, got str 'x'"),
-    ('track.stochastic={spectrum="uk"}', "track.stochastic.spectrum must be one of 'fra', 'german-low', "
-                                         "'german-high', got 'uk'"),
-    ('track.stochastic={spectrum="fra", track_class=7}',
-     "track.stochastic.track_class must be an integer in [1, 6], got 7"),
-    ('track.stochastic={spectrum="fra"}', "track.stochastic.track_class is required for spectrum 'fra'"),
-    ('track.stochastic={spectrum="german-low", bands=100001}',
-     "track.stochastic.bands must be an integer in [1, 100000], got 100001"),
-    ('track.stochastic={spectrum="german-low", components=["gauge", "gauge"]}',
-     "track.stochastic.components lists an item twice"),
-    ("contact.poisson_ratio=0.7", "contact.poisson_ratio must be in [0, 0.5], got 0.7"),
-    ("contact.conicity=0.5", "contact.conicity must be in [0, 0.5), got 0.5"),
-    ("contact.gauge_m=2", "contact.contact_half_distance_m must lie between gauge_m/2"),
-])
+@pytest.mark.parametrize(
+    ("override", "says"),
+    [
+        ("run.speed_kmh=-10", "run.speed_kmh must be in (0, 500] km/h, got -10"),
+        ("run.speed_kmh=501", "run.speed_kmh must be in (0, 500] km/h, got 501"),
+        ('run.speed_kmh="fast"', "run.speed_kmh must be a number, got str 'fast'"),
+        ("run.speeed_kmh=10", "run.speeed_kmh is not a known key (known: speed_kmh, track_length_m,"),
+        (
+            'run.coupling="sideways"',
+            "run.coupling must be one of 'newmark', 'explicit', 'iterative', 'monolithic', got 'sideways'",
+        ),
+        ("run.substeps=0", "run.substeps must be an integer in [1, 10000], got 0"),
+        ("run.substeps=2.0", "run.substeps must be an integer, got float 2.0"),
+        ("run.communication_step_s=0.5", "run.communication_step_s must be in (0, 0.1] s, got 0.5"),
+        (
+            "run.communication_step_s=1.5e-10",
+            "run.communication_step_s must be a whole number of nanoseconds",
+        ),
+        ("run.service_timeout_s=0", "run.service_timeout_s must be in (0, 3600] s, got 0"),
+        ("run.track_length_m=0", "run.track_length_m must be > 0, got 0"),
+        ("run.start_position_m=inf", "run.start_position_m must be finite, got inf"),
+        ("run.start_position_m=nan", "run.start_position_m must be a number, got float nan"),
+        ("run.busy_wait=1", "run.busy_wait must be true or false, got int 1"),
+        ("run=3", "run must be a table, got int 3"),
+        (
+            "bogus=1",
+            "bogus is not a known key (known: name, description, run, track, contact, vehicle, output)",
+        ),
+        ("output.max_size_mb=0", "output.max_size_mb must be > 0, got 0"),
+        ("output.colour=1", "output.colour is not a known key (known: path, record, max_size_mb)"),
+        ("vehicle.fmu=3", "vehicle.fmu must be a string, got int 3"),
+        ('vehicle.parameters."carbody.m"=inf', 'vehicle.parameters."carbody.m" must be finite, got inf'),
+        ('vehicle.parameters."carbody.m"="heavy"', 'vehicle.parameters."carbody.m" must be a number'),
+        ('vehicle.parameters."carbody.mass"=1.0', "the vehicle FMU has no parameter 'carbody.mass'"),
+        ("track.vertical.amplitude_m=-1", "track.vertical.amplitude_m must be >= 0, got -1"),
+        ("track.vertical.wavelength_m=0", "track.vertical.wavelength_m must be > 0, got 0"),
+        ("track.gauge=3", "track.gauge must be a table or a list of tables, got int 3"),
+        ("track.lateral=[]", "track.lateral must be a non-empty list, got []"),
+        (
+            'track.lateral=[{amplitude_m=1, wavelength_m=2}, {amplitude_m="x", wavelength_m=2}]',
+            "track.lateral[1].amplitude_m must be a number, got str 'x'",
+        ),
+        (
+            'track.stochastic={spectrum="uk"}',
+            "track.stochastic.spectrum must be one of 'fra', 'german-low', 'german-high', got 'uk'",
+        ),
+        (
+            'track.stochastic={spectrum="fra", track_class=7}',
+            "track.stochastic.track_class must be an integer in [1, 6], got 7",
+        ),
+        ('track.stochastic={spectrum="fra"}', "track.stochastic.track_class is required for spectrum 'fra'"),
+        (
+            'track.stochastic={spectrum="german-low", bands=100001}',
+            "track.stochastic.bands must be an integer in [1, 100000], got 100001",
+        ),
+        (
+            'track.stochastic={spectrum="german-low", components=["gauge", "gauge"]}',
+            "track.stochastic.components lists an item twice",
+        ),
+        ("contact.poisson_ratio=0.7", "contact.poisson_ratio must be in [0, 0.5], got 0.7"),
+        ("contact.conicity=0.5", "contact.conicity must be in [0, 0.5), got 0.5"),
+        ("contact.gauge_m=2", "contact.contact_half_distance_m must lie between gauge_m/2"),
+    ],
+)
 def test_bad_scenario_value_names_key_and_rule(override: str, says: str) -> None:
     with pytest.raises(ScenarioError) as info:
         load_scenario("default", [override])
@@ -79,11 +100,23 @@ def test_track_speed_is_required() -> None:
 
 # captured from the hand-written validator (git 9f9d66e) before the schema replaced it
 DEFAULTED = {
-    "name": "scenario", "description": "",
-    "run": {"speed_kmh": 80.0, "track_length_m": 300.0, "communication_step_s": 0.001,
-            "coupling": "newmark", "substeps": 10, "start_position_m": 0.0, "iterations_max": 20,
-            "tolerance_N": 1.0, "service_timeout_s": 5.0, "busy_wait": True},
-    "track": {}, "contact": {}, "vehicle": {"fmu": "", "parameters": {}},
+    "name": "scenario",
+    "description": "",
+    "run": {
+        "speed_kmh": 80.0,
+        "track_length_m": 300.0,
+        "communication_step_s": 0.001,
+        "coupling": "newmark",
+        "substeps": 10,
+        "start_position_m": 0.0,
+        "iterations_max": 20,
+        "tolerance_N": 1.0,
+        "service_timeout_s": 5.0,
+        "busy_wait": True,
+    },
+    "track": {},
+    "contact": {},
+    "vehicle": {"fmu": "", "parameters": {}},
     "output": {"path": "", "record": True, "max_size_mb": 2000.0},
 }
 
@@ -104,27 +137,54 @@ def test_input_is_not_changed_by_filling_defaults() -> None:
     assert data == {"run": {"speed_kmh": 80}}
 
 
-@pytest.mark.parametrize(("data", "says"), [
-    ({"scenario": "default", "speed": 3, "grid": {"run.speed_kmh": [30]}},
-     "speed is not a known key (known: name, description, scenario, transport, set, grid)"),
-    ({"grid": {"run.speed_kmh": [30]}}, "scenario is required: a packaged scenario name or a scenario file"),
-    ({"scenario": "", "grid": {"run.speed_kmh": [30]}}, "scenario must not be empty"),
-    ({"scenario": "default"}, "grid is required: a table of scenario keys, each with a list of values"),
-    ({"scenario": "default", "grid": {}}, "grid must name at least one scenario key"),
-    ({"scenario": "default", "transport": "udp", "grid": {"run.speed_kmh": [30]}},
-     "transport must be one of 'direct', 'zenoh', got 'udp'"),
-    ({"scenario": "default", "set": [1], "grid": {"run.speed_kmh": [30]}}, "set must be a table, got list"),
-    ({"scenario": "default", "grid": {"run.speed_kmh": []}}, "grid.run.speed_kmh must be a non-empty list"),
-    ({"scenario": "default", "grid": {"run": {"speed_kmh": 30}}},
-     "grid.run.speed_kmh must be a list, got int 30"),
-    ({"scenario": "default", "grid": {"vehicle.parameters": {"carbody.m": 3}}},
-     'grid.vehicle.parameters."carbody.m" must be a list'),
-    ({"scenario": "default", "set": {"run.speed_kmh": 3}, "grid": {"run.speed_kmh": [30]}},
-     "grid.run.speed_kmh is also in [set]"),
-    ({"scenario": "default", "set": {"output.path": "x"}, "grid": {"run.speed_kmh": [30]}},
-     "set.output.path: the sweep records every case"),
-    ({"scenario": "default", "name": 3, "grid": {"run.speed_kmh": [30]}}, "name must be a string, got int 3"),
-])
+@pytest.mark.parametrize(
+    ("data", "says"),
+    [
+        (
+            {"scenario": "default", "speed": 3, "grid": {"run.speed_kmh": [30]}},
+            "speed is not a known key (known: name, description, scenario, transport, set, grid)",
+        ),
+        (
+            {"grid": {"run.speed_kmh": [30]}},
+            "scenario is required: a packaged scenario name or a scenario file",
+        ),
+        ({"scenario": "", "grid": {"run.speed_kmh": [30]}}, "scenario must not be empty"),
+        ({"scenario": "default"}, "grid is required: a table of scenario keys, each with a list of values"),
+        ({"scenario": "default", "grid": {}}, "grid must name at least one scenario key"),
+        (
+            {"scenario": "default", "transport": "udp", "grid": {"run.speed_kmh": [30]}},
+            "transport must be one of 'direct', 'zenoh', got 'udp'",
+        ),
+        (
+            {"scenario": "default", "set": [1], "grid": {"run.speed_kmh": [30]}},
+            "set must be a table, got list",
+        ),
+        (
+            {"scenario": "default", "grid": {"run.speed_kmh": []}},
+            "grid.run.speed_kmh must be a non-empty list",
+        ),
+        (
+            {"scenario": "default", "grid": {"run": {"speed_kmh": 30}}},
+            "grid.run.speed_kmh must be a list, got int 30",
+        ),
+        (
+            {"scenario": "default", "grid": {"vehicle.parameters": {"carbody.m": 3}}},
+            'grid.vehicle.parameters."carbody.m" must be a list',
+        ),
+        (
+            {"scenario": "default", "set": {"run.speed_kmh": 3}, "grid": {"run.speed_kmh": [30]}},
+            "grid.run.speed_kmh is also in [set]",
+        ),
+        (
+            {"scenario": "default", "set": {"output.path": "x"}, "grid": {"run.speed_kmh": [30]}},
+            "set.output.path: the sweep records every case",
+        ),
+        (
+            {"scenario": "default", "name": 3, "grid": {"run.speed_kmh": [30]}},
+            "name must be a string, got int 3",
+        ),
+    ],
+)
 def test_bad_sweep_file_names_key_and_rule(data: dict, says: str) -> None:
     with pytest.raises(SweepError) as info:
         parse_sweep(data, "x", None, "sweep")
@@ -140,27 +200,41 @@ def test_sweep_defaults() -> None:
 GOOD = {"speed_mps": 10.0}
 
 
-@pytest.mark.parametrize(("payload", "says"), [
-    ({}, "speed_mps is required"),
-    ({"speed_mps": -1.0}, "speed_mps must be >= 0 m/s, got -1.0"),
-    ({"speed_mps": True}, "speed_mps must be a number, got bool True"),
-    ({"speed_mps": float("inf")}, "speed_mps must be finite, got inf"),
-    ({**GOOD, "wheelset_x_m": [1, 2, 3]}, "wheelset_x_m must have at least 4 items, got 3"),
-    ({**GOOD, "wheelset_x_m": [1, 2, 3, 4, 5]}, "wheelset_x_m must have at most 4 items, got 5"),
-    ({**GOOD, "wheelset_x_m": [1, 2, 3, "x"]}, "wheelset_x_m[3] must be a number"),
-    ({**GOOD, "coupling": "newmark"}, "coupling is not a known key (known: speed_mps, wheelset_x_m,"),
-    ({**GOOD, "contact": {"friction": 0.3}}, "contact.friction is not a known key"),
-    ({**GOOD, "contact": {"creep_scale": 3}}, "contact.creep_scale must be in (0, 2], got 3"),
-    ({**GOOD, "track": {"lead_in_m": -1}}, "track.lead_in_m must be >= 0, got -1"),
-    ({**GOOD, "track": {"hunting": {"amplitude_m": 0.01, "conicity": 0}}},
-     "track.hunting.conicity must be > 0, got 0"),
-    ({**GOOD, "track": {"stochastic": {"spectrum": "fra", "track_class": 3, "bands": 0}}},
-     "track.stochastic.bands must be an integer in [1, 100000], got 0"),
-    ({**GOOD, "track": {"stochastic": {"spectrum": "fra", "track_class": 3, "seed": -1}}},
-     "track.stochastic.seed must be >= 0, got -1"),
-    ({**GOOD, "track": {"stochastic": {"spectrum": "fra", "track_class": 3, "components": ["bounce"]}}},
-     "track.stochastic.components[0] must be one of 'vertical', 'lateral', 'cross_level', 'gauge'"),
-])
+@pytest.mark.parametrize(
+    ("payload", "says"),
+    [
+        ({}, "speed_mps is required"),
+        ({"speed_mps": -1.0}, "speed_mps must be >= 0 m/s, got -1.0"),
+        ({"speed_mps": True}, "speed_mps must be a number, got bool True"),
+        ({"speed_mps": float("inf")}, "speed_mps must be finite, got inf"),
+        ({**GOOD, "wheelset_x_m": [1, 2, 3]}, "wheelset_x_m must have at least 4 items, got 3"),
+        ({**GOOD, "wheelset_x_m": [1, 2, 3, 4, 5]}, "wheelset_x_m must have at most 4 items, got 5"),
+        ({**GOOD, "wheelset_x_m": [1, 2, 3, "x"]}, "wheelset_x_m[3] must be a number"),
+        ({**GOOD, "coupling": "newmark"}, "coupling is not a known key (known: speed_mps, wheelset_x_m,"),
+        ({**GOOD, "contact": {"friction": 0.3}}, "contact.friction is not a known key"),
+        ({**GOOD, "contact": {"creep_scale": 3}}, "contact.creep_scale must be in (0, 2], got 3"),
+        ({**GOOD, "track": {"lead_in_m": -1}}, "track.lead_in_m must be >= 0, got -1"),
+        (
+            {**GOOD, "track": {"hunting": {"amplitude_m": 0.01, "conicity": 0}}},
+            "track.hunting.conicity must be > 0, got 0",
+        ),
+        (
+            {**GOOD, "track": {"stochastic": {"spectrum": "fra", "track_class": 3, "bands": 0}}},
+            "track.stochastic.bands must be an integer in [1, 100000], got 0",
+        ),
+        (
+            {**GOOD, "track": {"stochastic": {"spectrum": "fra", "track_class": 3, "seed": -1}}},
+            "track.stochastic.seed must be >= 0, got -1",
+        ),
+        (
+            {
+                **GOOD,
+                "track": {"stochastic": {"spectrum": "fra", "track_class": 3, "components": ["bounce"]}},
+            },
+            "track.stochastic.components[0] must be one of 'vertical', 'lateral', 'cross_level', 'gauge'",
+        ),
+    ],
+)
 def test_bad_configure_payload_names_key_and_rule(payload: dict, says: str) -> None:
     with pytest.raises(ValueError) as info:
         check_configure(payload)
@@ -171,13 +245,24 @@ def test_bad_configure_payload_names_key_and_rule(payload: dict, says: str) -> N
 
 def test_configure_payload_allows_what_the_model_takes() -> None:
     check_configure({**GOOD, "track": None, "contact": {"wheel_transverse_radius_m": float("inf")}})
-    check_configure({**GOOD, "wheelset_x_m": [8.8, 6.2, -6.2, -8.8], "start_position_m": 3,
-                     "track": {"lead_in_m": 10, "vertical": [{"amplitude_m": 1e-3, "wavelength_m": 10}],
-                               "stochastic": {"spectrum": "german-low", "bands": 100_000}}})
+    check_configure(
+        {
+            **GOOD,
+            "wheelset_x_m": [8.8, 6.2, -6.2, -8.8],
+            "start_position_m": 3,
+            "track": {
+                "lead_in_m": 10,
+                "vertical": [{"amplitude_m": 1e-3, "wavelength_m": 10}],
+                "stochastic": {"spectrum": "german-low", "bands": 100_000},
+            },
+        }
+    )
 
 
 def test_help_does_not_import_jsonschema() -> None:
-    code = ("import sys\nfrom orchestrator.cli import main\ntry:\n    main(['--help'])\n"
-            "except SystemExit:\n    pass\nprint('jsonschema' in sys.modules)")
+    code = (
+        "import sys\nfrom orchestrator.cli import main\ntry:\n    main(['--help'])\n"
+        "except SystemExit:\n    pass\nprint('jsonschema' in sys.modules)"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip().splitlines()[-1] == "False"

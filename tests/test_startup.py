@@ -44,8 +44,13 @@ print(json.dumps({"status": result.status, "heavy": first.seen}))
 def test_a_run_over_zenoh_starts_without_numba_or_scipys_solvers(tmp_path: Path, fmu3_path: Path) -> None:
     """numba (0.15–0.23 s), scipy.linalg (0.12–0.2 s), scipy.optimize and scipy.special (0.25–0.5 s)
     were most of a two-process run's start-up; the track service needs numba, the master none."""
-    done = subprocess.run([sys.executable, "-c", _SCRIPT, str(tmp_path / "run.mcap")], cwd=REPO,
-                          capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-c", _SCRIPT, str(tmp_path / "run.mcap")],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout.strip().splitlines()[-1])
     assert report == {"status": "completed", "heavy": []}

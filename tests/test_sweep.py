@@ -26,8 +26,14 @@ QUICK_SET = """
 "run.communication_step_s" = 0.004
 "run.substeps" = 8
 """
-INDEX_COLUMNS = ("sperling.vertical.max", "sperling.lateral.max", "nadal.max",
-                 "wheel_unloading.max", "prudhomme.max_ratio", "indices.passed")
+INDEX_COLUMNS = (
+    "sperling.vertical.max",
+    "sperling.lateral.max",
+    "nadal.max",
+    "wheel_unloading.max",
+    "prudhomme.max_ratio",
+    "indices.passed",
+)
 
 
 def write(path: Path, text: str) -> Path:
@@ -49,50 +55,70 @@ def scheduler() -> Iterator[str]:
 
     from orchestrator.sweep import LOCAL_CLUSTER_QUIET
 
-    with LocalCluster(n_workers=WORKERS, threads_per_worker=1, processes=True,
-                      **LOCAL_CLUSTER_QUIET) as cluster:
+    with LocalCluster(
+        n_workers=WORKERS, threads_per_worker=1, processes=True, **LOCAL_CLUSTER_QUIET
+    ) as cluster:
         yield cluster.scheduler_address
 
 
 # --- the sweep file -------------------------------------------------------------------------
 
+
 def test_sweep_file_keys_quoted_nested_and_product(tmp_path: Path) -> None:
-    spec = load_sweep(str(write(tmp_path / "s.toml", """
+    spec = load_sweep(
+        str(
+            write(
+                tmp_path / "s.toml",
+                """
 scenario = "mode2-bounce"
 [set]
 'vehicle.parameters."carbody.m"' = 50000.0
 [grid]
 track.vertical.wavelength_m = [7.5, 10.0]
 "run.speed_kmh" = [30, 40, 50]
-""")))
+""",
+            )
+        )
+    )
     assert spec.name == "s" and spec.transport == "direct"
     assert list(spec.fixed) == ['vehicle.parameters."carbody.m"']
     assert list(spec.grid) == ["track.vertical.wavelength_m", "run.speed_kmh"]
     assert [c.id for c in spec.cases] == [f"case-{i:04d}" for i in range(6)]
     assert spec.cases[4].values == {"track.vertical.wavelength_m": 10.0, "run.speed_kmh": 40}
-    assert spec.cases[4].overrides == ('vehicle.parameters."carbody.m"=50000.0',
-                                       "track.vertical.wavelength_m=10.0", "run.speed_kmh=40")
+    assert spec.cases[4].overrides == (
+        'vehicle.parameters."carbody.m"=50000.0',
+        "track.vertical.wavelength_m=10.0",
+        "run.speed_kmh=40",
+    )
 
 
-@pytest.mark.parametrize(("text", "names"), [
-    ('scenario = "default"\nspeed = 3\n[grid]\n"run.speed_kmh" = [30]\n', "speed is not a known key"),
-    ('scenario = "default"\n[grid]\n"run.speed_kmh" = []\n', "grid.run.speed_kmh"),
-    ('scenario = "default"\n[grid]\n"run.speed_kmh" = 30\n', "grid.run.speed_kmh"),
-    ('scenario = "default"\n', "grid is required"),
-    ('scenario = "default"\ntransport = "udp"\n[grid]\n"run.speed_kmh" = [30]\n', "transport"),
-    ('scenario = "default"\n[set]\n"output.path" = "x.mcap"\n[grid]\n"run.speed_kmh" = [30]\n',
-     "set.output.path"),
-])
+@pytest.mark.parametrize(
+    ("text", "names"),
+    [
+        ('scenario = "default"\nspeed = 3\n[grid]\n"run.speed_kmh" = [30]\n', "speed is not a known key"),
+        ('scenario = "default"\n[grid]\n"run.speed_kmh" = []\n', "grid.run.speed_kmh"),
+        ('scenario = "default"\n[grid]\n"run.speed_kmh" = 30\n', "grid.run.speed_kmh"),
+        ('scenario = "default"\n', "grid is required"),
+        ('scenario = "default"\ntransport = "udp"\n[grid]\n"run.speed_kmh" = [30]\n', "transport"),
+        (
+            'scenario = "default"\n[set]\n"output.path" = "x.mcap"\n[grid]\n"run.speed_kmh" = [30]\n',
+            "set.output.path",
+        ),
+    ],
+)
 def test_invalid_sweep_file_names_the_key(tmp_path: Path, text: str, names: str) -> None:
     with pytest.raises(SweepError, match=names.replace(".", r"\.")):
         load_sweep(str(write(tmp_path / "bad.toml", text)))
 
 
-@pytest.mark.parametrize(("grid", "names"), [
-    ('"run.speedd" = [30, 40]', "grid.run.speedd"),  # a key the scenario does not have
-    ('"run.speed_kmh" = [30, 900]', "run.speed_kmh = 900"),  # a value it rejects
-    ('\'vehicle.parameters."carbody.mm"\' = [4e4]', "carbody.mm"),
-])
+@pytest.mark.parametrize(
+    ("grid", "names"),
+    [
+        ('"run.speedd" = [30, 40]', "grid.run.speedd"),  # a key the scenario does not have
+        ('"run.speed_kmh" = [30, 900]', "run.speed_kmh = 900"),  # a value it rejects
+        ("'vehicle.parameters.\"carbody.mm\"' = [4e4]", "carbody.mm"),
+    ],
+)
 def test_invalid_grid_fails_before_anything_runs(tmp_path: Path, grid: str, names: str) -> None:
     sweep = write(tmp_path / "bad.toml", f'scenario = "mode2-bounce"\n[grid]\n{grid}\n')
     out = tmp_path / "out"
@@ -126,15 +152,21 @@ def test_resonance_peaks_ignore_wiggles_ends_and_unexcited_dofs() -> None:
 
 # --- running on Dask ------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def small_sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, str]:
     """Speeds x 2 wavelengths on a short track, on a LocalCluster the sweep starts itself."""
     root = tmp_path_factory.mktemp("small")
-    sweep = write(root / "small.toml", 'scenario = "mode2-bounce"\n' + QUICK_SET + """
+    sweep = write(
+        root / "small.toml",
+        'scenario = "mode2-bounce"\n'
+        + QUICK_SET
+        + """
 [grid]
 "track.vertical.wavelength_m" = [7.5, 10.0]
 "run.speed_kmh" = [40.0, 60.0, 80.0]
-""")
+""",
+    )
     log = io.StringIO()
     report = run_sweep(SweepOptions(str(sweep), out=root / "out", workers=WORKERS, log=log))
     assert report.ok and report.completed == 6 and report.workers == WORKERS
@@ -194,12 +226,15 @@ def test_rerun_skips_done_cases(small_sweep: tuple[Path, Path, str], scheduler: 
 
 @pytest.mark.slow
 @pytest.mark.integration
-def test_failing_case_is_reported_and_the_others_complete(tmp_path: Path, scheduler: str,
-                                                          capsys: pytest.CaptureFixture[str]) -> None:
+def test_failing_case_is_reported_and_the_others_complete(
+    tmp_path: Path, scheduler: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Explicit coupling at H = 5 ms diverges (the Hertz contact's ~1400 rad/s); over Zenoh."""
     from orchestrator.cli import main
 
-    sweep = write(tmp_path / "fail.toml", """
+    sweep = write(
+        tmp_path / "fail.toml",
+        """
 scenario = "mode2-bounce"
 transport = "zenoh"
 [set]
@@ -208,7 +243,8 @@ transport = "zenoh"
 [grid]
 "run.coupling" = ["newmark", "explicit"]
 "run.speed_kmh" = [60.0, 80.0]
-""")
+""",
+    )
     code = main(["sweep", str(sweep), "--out", str(tmp_path / "out"), "--scheduler", scheduler])
     assert code == 1
     captured = capsys.readouterr()
@@ -255,7 +291,9 @@ def test_bounce_resonance_where_the_on_track_response_predicts(tmp_path: Path, s
     speeds = np.round(peak_kmh) + SPACING_KMH * np.arange(-4, 5)
     # ζ ≈ 0.074 at 7.42 rad/s: the transient decays as e^(-0.55 t); 180 m leaves > 12 s before
     # the last third (where amplitudes are measured) at every speed here, e^(-6.6) ≈ 0.1 %
-    sweep = write(tmp_path / "bounce.toml", f"""
+    sweep = write(
+        tmp_path / "bounce.toml",
+        f"""
 scenario = "mode2-bounce"
 [set]
 "track.vertical.amplitude_m" = {AMPLITUDE_M}
@@ -265,9 +303,9 @@ scenario = "mode2-bounce"
 "run.substeps" = 8
 [grid]
 "run.speed_kmh" = [{", ".join(f"{v:.1f}" for v in speeds)}]
-""")
-    report = run_sweep(SweepOptions(str(sweep), out=tmp_path / "out", scheduler=scheduler,
-                                    log=io.StringIO()))
+""",
+    )
+    report = run_sweep(SweepOptions(str(sweep), out=tmp_path / "out", scheduler=scheduler, log=io.StringIO()))
     assert report.ok
     _, rows = read_table(tmp_path / "out" / "results.csv")
     by_speed = sorted((float(r["run.speed_kmh"]), float(r["carbody.z.amplitude"])) for r in rows.values())
@@ -284,11 +322,18 @@ scenario = "mode2-bounce"
 def test_a_vehicle_fmu_in_a_sweep_file_is_relative_to_it(tmp_path: Path) -> None:
     folder = tmp_path / "study"
     folder.mkdir()
-    spec = load_sweep(str(write(folder / "s.toml", """
+    spec = load_sweep(
+        str(
+            write(
+                folder / "s.toml",
+                """
 scenario = "mode2-bounce"
 [set]
 vehicle.fmu = "fmus/mine.fmu"
 [grid]
 "run.speed_kmh" = [30, 40]
-""")))
+""",
+            )
+        )
+    )
     assert spec.fixed["vehicle.fmu"] == str((folder / "fmus" / "mine.fmu").resolve())

@@ -24,21 +24,36 @@ def _write(tmp: Path, name: str, text: str) -> str:
 CASES: list[tuple[str, list[str], str]] = [
     ("out-in-proc", ["run", "--out", "/proc/x.mcap", *SHORT], "cannot write the recording /proc/x.mcap"),
     ("out-in-sys", ["run", "--out", "/sys/x.mcap", *SHORT], "cannot write the recording /sys/x.mcap"),
-    ("out-under-a-file", ["run", "--out", "/etc/hostname/x.mcap", *SHORT],
-     "cannot write the recording /etc/hostname/x.mcap"),
+    (
+        "out-under-a-file",
+        ["run", "--out", "/etc/hostname/x.mcap", *SHORT],
+        "cannot write the recording /etc/hostname/x.mcap",
+    ),
     ("out-not-mcap", ["run", "--out", "TMP/x.txt", *SHORT], "must be a .mcap file"),
     ("fmu-out-in-proc", ["build-fmu", "--out", "/proc/v.fmu"], "/proc/v.fmu"),
-    ("zenoh-config-missing", ["run", "--zenoh-config", "/nonexistent.json5", "--out", "TMP/z.mcap", *SHORT],
-     "--zenoh-config /nonexistent.json5: No such file"),
-    ("zenoh-config-invalid", ["run", "--zenoh-config", "TMP/bad.json5", "--out", "TMP/z.mcap", *SHORT],
-     "--zenoh-config TMP/bad.json5: line 1, column"),
+    (
+        "zenoh-config-missing",
+        ["run", "--zenoh-config", "/nonexistent.json5", "--out", "TMP/z.mcap", *SHORT],
+        "--zenoh-config /nonexistent.json5: No such file",
+    ),
+    (
+        "zenoh-config-invalid",
+        ["run", "--zenoh-config", "TMP/bad.json5", "--out", "TMP/z.mcap", *SHORT],
+        "--zenoh-config TMP/bad.json5: line 1, column",
+    ),
     ("scenario-unknown", ["run", "nosuch", "--out", "TMP/n.mcap"], "no packaged scenario 'nosuch'"),
-    ("scenario-file-missing", ["run", "TMP/missing.toml", "--out", "TMP/n.mcap"],
-     "scenario: file not found: TMP/missing.toml"),
+    (
+        "scenario-file-missing",
+        ["run", "TMP/missing.toml", "--out", "TMP/n.mcap"],
+        "scenario: file not found: TMP/missing.toml",
+    ),
     ("scenario-bad-value", ["run", "--set", "run.speed_kmh=-3", "--out", "TMP/n.mcap"], "run.speed_kmh"),
     ("scenario-unknown-key", ["run", "--set", "run.sped_kmh=3", "--out", "TMP/n.mcap"], "run.sped_kmh"),
-    ("too-large", ["run", "--set", "run.track_length_m=1e7", "--out", "TMP/big.mcap"],
-     "more than output.max_size_mb"),
+    (
+        "too-large",
+        ["run", "--set", "run.track_length_m=1e7", "--out", "TMP/big.mcap"],
+        "more than output.max_size_mb",
+    ),
     ("live-without-recording", ["run", "--live", "--no-record", *SHORT], "--live serves what is recorded"),
     ("recover-missing", ["recover", "TMP/none.mcap.part"], "no such file"),
     ("recover-not-mcap", ["recover", "TMP/junk.mcap.part"], "nothing to recover"),
@@ -51,8 +66,13 @@ def test_a_mistake_is_one_line_exit_2_and_leaves_nothing(tmp_path: Path, args: l
     (tmp_path / "junk.mcap.part").write_bytes(b"not a recording")
     before = set(tmp_path.iterdir())
     argv = [a.replace("TMP", str(tmp_path)) for a in args]
-    done = subprocess.run([sys.executable, "-m", "orchestrator", *argv], capture_output=True, text=True,
-                          timeout=300, cwd=tmp_path)
+    done = subprocess.run(
+        [sys.executable, "-m", "orchestrator", *argv],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
     lines = [line for line in done.stderr.splitlines() if line.strip()]
     assert done.returncode == 2, done.stderr
     assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
@@ -62,14 +82,28 @@ def test_a_mistake_is_one_line_exit_2_and_leaves_nothing(tmp_path: Path, args: l
 
 
 def test_version() -> None:
-    done = subprocess.run([sys.executable, "-m", "orchestrator", "--version"], capture_output=True,
-                          text=True, timeout=60)
+    done = subprocess.run(
+        [sys.executable, "-m", "orchestrator", "--version"], capture_output=True, text=True, timeout=60
+    )
     assert done.returncode == 0 and done.stdout.startswith("railcosim ")
 
 
 def test_a_redirected_run_shows_progress_on_stderr(tmp_path: Path) -> None:
-    done = subprocess.run([sys.executable, "-m", "orchestrator", "run", "--set", "run.track_length_m=3",
-                           "--out", str(tmp_path / "p.mcap")], capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator",
+            "run",
+            "--set",
+            "run.track_length_m=3",
+            "--out",
+            str(tmp_path / "p.mcap"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     lines = done.stderr.splitlines()
     assert any(line.startswith("railcosim run: recording to ") and "MB)" in line for line in lines)

@@ -30,12 +30,12 @@ def _inputs_at(step: int) -> np.ndarray:
     t = step * 1e-3
     for w in range(v.N_WHEELSETS):
         base = w * v.INPUTS_PER_WHEELSET
-        x[base + v.IN_FORCE: base + v.IN_FORCE + 4] = [2e4 * math.sin(40 * t + w), 1e3, 50.0, -20.0]
+        x[base + v.IN_FORCE : base + v.IN_FORCE + 4] = [2e4 * math.sin(40 * t + w), 1e3, 50.0, -20.0]
         jac = -np.diag([2e9, 1e7, 1e9, 1e7]) - 1e6 * np.ones((4, 4))
-        x[base + v.IN_DFDU: base + v.IN_DFDU + 16] = jac.ravel()
-        x[base + v.IN_DFDV: base + v.IN_DFDV + 16] = (-np.diag([1e5, 2e5, 1e4, 1e4])).ravel()
-        x[base + v.IN_RAIL: base + v.IN_RAIL + 4] = [1e-3 * math.sin(12 * t + w), 0, 1e-4, 0]
-        x[base + v.IN_RAIL_RATE: base + v.IN_RAIL_RATE + 4] = [12e-3 * math.cos(12 * t + w), 0, 0, 0]
+        x[base + v.IN_DFDU : base + v.IN_DFDU + 16] = jac.ravel()
+        x[base + v.IN_DFDV : base + v.IN_DFDV + 16] = (-np.diag([1e5, 2e5, 1e4, 1e4])).ravel()
+        x[base + v.IN_RAIL : base + v.IN_RAIL + 4] = [1e-3 * math.sin(12 * t + w), 0, 1e-4, 0]
+        x[base + v.IN_RAIL_RATE : base + v.IN_RAIL_RATE + 4] = [12e-3 * math.cos(12 * t + w), 0, 0, 0]
     return x
 
 
@@ -91,16 +91,18 @@ def test_fmi2_declares_its_own_memory_management(fmu2_path: Path) -> None:
     assert "calloc(" in (build.C_DIR / "fmi2Functions.c").read_text()
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux") or shutil.which("nm") is None,
-                    reason="needs nm and an ELF shared object")
+@pytest.mark.skipif(
+    not sys.platform.startswith("linux") or shutil.which("nm") is None,
+    reason="needs nm and an ELF shared object",
+)
 @pytest.mark.parametrize("fmi", [3, 2])
-def test_only_fmi_functions_are_exported(fmi: int, fmu3_path: Path, fmu2_path: Path,
-                                         tmp_path: Path) -> None:
+def test_only_fmi_functions_are_exported(fmi: int, fmu3_path: Path, fmu2_path: Path, tmp_path: Path) -> None:
     with zipfile.ZipFile(fmu3_path if fmi == 3 else fmu2_path) as zf:
         so = next(n for n in zf.namelist() if n.endswith(".so"))
         library = zf.extract(so, tmp_path)
-    table = subprocess.run(["nm", "-D", "--defined-only", library], capture_output=True, text=True,
-                           check=True, timeout=30).stdout
+    table = subprocess.run(
+        ["nm", "-D", "--defined-only", library], capture_output=True, text=True, check=True, timeout=30
+    ).stdout
     names = {line.split()[-1] for line in table.splitlines() if line.strip()}
     assert {f"fmi{fmi}DoStep", f"fmi{fmi}GetVersion"} <= names
     assert {n for n in names if not n.startswith(f"fmi{fmi}")} == set()
@@ -130,8 +132,7 @@ def test_fmi2_and_fmi3_builds_give_the_same_trajectory(fmu3_path: Path, fmu2_pat
     runs = []
     for path in (fmu3_path, fmu2_path):
         with VehicleFMU(path) as fmu:
-            fmu.set_parameters({"initial.carbody.z": 0.01, "initial.wheelset2.y_rate": 0.05,
-                                "substeps": 4})
+            fmu.set_parameters({"initial.carbody.z": 0.01, "initial.wheelset2.y_rate": 0.05, "substeps": 4})
             fmu.set_inputs(_inputs_at(0))
             fmu.initialize()
             runs.append(_run(fmu, 0, 200))
@@ -175,7 +176,7 @@ def test_gravity_acts_on_every_body(fmu3_path: Path) -> None:
     with VehicleFMU(fmu3_path) as fmu:
         fmu.set_parameters({"gravity": 9.81})
         fmu.initialize()
-        accel = fmu.outputs()[2 * v.N_DOF:].copy()
+        accel = fmu.outputs()[2 * v.N_DOF :].copy()
     np.testing.assert_allclose(accel[Z_DOFS], -9.81, rtol=1e-12)
     others = np.delete(accel, Z_DOFS)
     assert np.all(others == 0.0)
@@ -200,8 +201,9 @@ def test_matrices_are_symmetric_with_classical_damping(vehicle_matrices) -> None
         ("initial.carbody.z", float("nan"), "finite"),
     ],
 )
-def test_bad_parameters_are_refused_with_their_name(fmu3_path: Path, name: str, value: float,
-                                                     rule: str) -> None:
+def test_bad_parameters_are_refused_with_their_name(
+    fmu3_path: Path, name: str, value: float, rule: str
+) -> None:
     with VehicleFMU(fmu3_path) as fmu:
         fmu.set_parameters({name: value})
         with pytest.raises(VehicleFMUError) as err:
@@ -236,6 +238,7 @@ def test_parameters_cannot_change_after_initialisation(fmu3_path: Path) -> None:
 
 # --- railcosim build-fmu: every failure one line ---
 
+
 def _script(directory: Path, name: str, body: str) -> Path:
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / name
@@ -259,8 +262,7 @@ def test_cmake_found_in_the_cmake_package(monkeypatch: pytest.MonkeyPatch, tmp_p
     assert Path(build.find_cmake()).parent == Path(cmake.CMAKE_BIN_DIR)
 
 
-def test_no_cmake_is_one_line_saying_what_to_install(monkeypatch: pytest.MonkeyPatch,
-                                                     tmp_path: Path) -> None:
+def test_no_cmake_is_one_line_saying_what_to_install(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     monkeypatch.setenv("PATH", str(tmp_path / "empty"))
     monkeypatch.setattr(sys, "executable", str(tmp_path / "python"))
     monkeypatch.setitem(sys.modules, "cmake", None)  # import cmake fails
@@ -270,12 +272,17 @@ def test_no_cmake_is_one_line_saying_what_to_install(monkeypatch: pytest.MonkeyP
 
 
 @pytest.mark.skipif(os.name != "posix", reason="a shell-script cmake")
-def test_build_failure_names_the_first_error_and_the_log(monkeypatch: pytest.MonkeyPatch,
-                                                         tmp_path: Path) -> None:
+def test_build_failure_names_the_first_error_and_the_log(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     bogus = tmp_path / "bin"
-    _script(bogus, "cmake", "echo 'configuring'\n"
-            "echo \"$(dirname \"$4\")/fmu/sources/model.c:7:3: error: expected ';' before '}'\"\n"
-            "echo 'make: *** [all] Error 2'\nexit 1\n")
+    _script(
+        bogus,
+        "cmake",
+        "echo 'configuring'\n"
+        "echo \"$(dirname \"$4\")/fmu/sources/model.c:7:3: error: expected ';' before '}'\"\n"
+        "echo 'make: *** [all] Error 2'\nexit 1\n",
+    )
     monkeypatch.setenv("PATH", f"{bogus}{os.pathsep}{os.environ['PATH']}")
     monkeypatch.setenv("RAILCOSIM_CACHE", str(tmp_path / "cache"))
     with pytest.raises(FMUBuildError) as err:
@@ -288,8 +295,7 @@ def test_build_failure_names_the_first_error_and_the_log(monkeypatch: pytest.Mon
     assert not build.default_fmu_path(3).exists()
 
 
-def test_compiler_error_is_one_line_naming_the_file(monkeypatch: pytest.MonkeyPatch,
-                                                    tmp_path: Path) -> None:
+def test_compiler_error_is_one_line_naming_the_file(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     broken = tmp_path / "c"
     shutil.copytree(build.C_DIR, broken)
     with open(broken / "model.c", "a") as f:
@@ -304,13 +310,16 @@ def test_compiler_error_is_one_line_naming_the_file(monkeypatch: pytest.MonkeyPa
 
 
 def test_first_error_of_a_cmake_configure_failure() -> None:
-    log = ("-- The C compiler identification is unknown\n"
-           "CMake Error at CMakeLists.txt:10 (project):\n"
-           "  The CMAKE_C_COMPILER:\n\n    bogus-cc\n\n"
-           "  is not a full path and was not found in the PATH.  Tell CMake where to find it.\n\n"
-           "-- Configuring incomplete, errors occurred!\n")
+    log = (
+        "-- The C compiler identification is unknown\n"
+        "CMake Error at CMakeLists.txt:10 (project):\n"
+        "  The CMAKE_C_COMPILER:\n\n    bogus-cc\n\n"
+        "  is not a full path and was not found in the PATH.  Tell CMake where to find it.\n\n"
+        "-- Configuring incomplete, errors occurred!\n"
+    )
     assert build.first_error(log, Path("/tmp/x")) == (
-        "The CMAKE_C_COMPILER: bogus-cc is not a full path and was not found in the PATH")
+        "The CMAKE_C_COMPILER: bogus-cc is not a full path and was not found in the PATH"
+    )
 
 
 @pytest.mark.parametrize("where", ["under-a-file", "proc"])

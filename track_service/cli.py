@@ -101,8 +101,7 @@ def main(args: argparse.Namespace) -> int:
         try:
             session = open_session(config)
         except zenoh.ZError as exc:
-            print(f"railcosim track-service: cannot open a Zenoh session: {error_text(exc)}",
-                  file=sys.stderr)
+            print(f"railcosim track-service: cannot open a Zenoh session: {error_text(exc)}", file=sys.stderr)
             return 1
         try:
             with TrackService(session, run_ids, busy_wait_s=args.busy_wait) as service:

@@ -40,8 +40,9 @@ class TrackClient:
     One client per run and process: the orchestrator is the only caller of its run.
     """
 
-    def __init__(self, session: zenoh.Session, run_id: str, timeout_s: float = 5.0, *,
-                 busy_wait: bool = False) -> None:
+    def __init__(
+        self, session: zenoh.Session, run_id: str, timeout_s: float = 5.0, *, busy_wait: bool = False
+    ) -> None:
         if not timeout_s > 0:
             raise ValueError(f"timeout_s must be positive, got {timeout_s}")
         self.run_id = keys.validate_run_id(run_id)
@@ -212,7 +213,8 @@ class TrackClient:
             # seq sits at header offset 40; a message too short to carry one matches nothing
             if len(reply) >= p.HEADER_SIZE and int.from_bytes(reply[40:44], "little") == seq:
                 result = ContactValues.of(  # or raises, saying what is wrong
-                    self._decode_contact_reply(reply, step, time_ns, end_time_ns))
+                    self._decode_contact_reply(reply, step, time_ns, end_time_ns)
+                )
                 break
             # else a late reply to an earlier request (one that timed out): dropped
         self.last_round_trip_s = time.perf_counter() - t0

@@ -98,16 +98,30 @@ _TINY = 1e-300  # floor of divisors that vanish out of contact
 # Output buffer of the kernels: float64, the array fields of ContactResult in ARRAY_FIELDS order,
 # i.e. the contact reply's body on the wire; the kernels index it with the offsets below, which
 # live here so that their compiled, cached code changes with them (checked against result.py).
-_PER_WHEEL = ("normal_force_N", "longitudinal_force_N", "lateral_force_N", "spin_moment_Nm",
-              "creepage_longitudinal", "creepage_lateral", "creepage_spin_per_m", "semi_axis_a_m",
-              "semi_axis_b_m", "saturation", "in_contact")  # (4, 2) each, field k at 8 k
+_PER_WHEEL = (
+    "normal_force_N",
+    "longitudinal_force_N",
+    "lateral_force_N",
+    "spin_moment_Nm",
+    "creepage_longitudinal",
+    "creepage_lateral",
+    "creepage_spin_per_m",
+    "semi_axis_a_m",
+    "semi_axis_b_m",
+    "saturation",
+    "in_contact",
+)  # (4, 2) each, field k at 8 k
 _N, _FX, _FY, _MZ, _XI_X, _XI_Y, _SPIN, _A, _B, _SAT, _IN = range(11)
 _GF, _SJ, _DJ = 88, 104, 168  # generalized_force (4, 4), stiffness_ and damping_jacobian (4, 4, 4)
 _IRR, _OFF, _RATE, _END = 232, 248, 264, 280  # irregularity_m (4, 2, 2), rail_offset, rail_rate (4, 4)
 _LAYOUT = [(name, slice(8 * k, 8 * k + 8)) for k, name in enumerate(_PER_WHEEL)] + [
-    ("generalized_force", slice(_GF, _SJ)), ("stiffness_jacobian", slice(_SJ, _DJ)),
-    ("damping_jacobian", slice(_DJ, _IRR)), ("irregularity_m", slice(_IRR, _OFF)),
-    ("rail_offset", slice(_OFF, _RATE)), ("rail_rate", slice(_RATE, _END))]
+    ("generalized_force", slice(_GF, _SJ)),
+    ("stiffness_jacobian", slice(_SJ, _DJ)),
+    ("damping_jacobian", slice(_DJ, _IRR)),
+    ("irregularity_m", slice(_IRR, _OFF)),
+    ("rail_offset", slice(_OFF, _RATE)),
+    ("rail_rate", slice(_RATE, _END)),
+]
 if list(FIELD_SLICES.items()) != _LAYOUT or BUFFER_SIZE != _END:
     raise ImportError("ContactResult's array layout changed: update the offsets in track_service/contact.py")
 
@@ -176,8 +190,18 @@ class ContactModel:
         law[1, 1, 2], law[1, 2, 1] = -k23, k23  # … − f23 φ;  M_z = f23 ξ_y …
         law[2, 2, 2] = -k33  # … − f33 φ
         constants = np.zeros(_N_CONSTANTS)
-        constants[:_LAW] = (c_h, a_per_sqrt_m, b_per_sqrt_m, sg, cg, lam, r0, b0,
-                            params.friction_coefficient, params.normal_damping_Nspm)
+        constants[:_LAW] = (
+            c_h,
+            a_per_sqrt_m,
+            b_per_sqrt_m,
+            sg,
+            cg,
+            lam,
+            r0,
+            b0,
+            params.friction_coefficient,
+            params.normal_damping_Nspm,
+        )
         constants[_LAW:] = law.ravel()
         self._constants = constants
 
@@ -211,16 +235,35 @@ class ContactModel:
         out = np.empty(BUFFER_SIZE)
         penetration = np.empty((4, 2))
         in_contact = np.empty((4, 2), dtype=np.bool_)
-        _contact(self._constants, as_state(relative_displacement, "relative_displacement"),
-                 as_state(relative_velocity, "relative_velocity"), yaw, float(speed_mps), out, penetration,
-                 in_contact)
+        _contact(
+            self._constants,
+            as_state(relative_displacement, "relative_displacement"),
+            as_state(relative_velocity, "relative_velocity"),
+            yaw,
+            float(speed_mps),
+            out,
+            penetration,
+            in_contact,
+        )
         wheel = out[:_GF].reshape(11, 4, 2)
-        return WheelsetContact(*wheel[:_IN], in_contact, penetration,  # type: ignore[call-arg]
-                               out[_GF:_SJ].reshape(4, 4), out[_SJ:_DJ].reshape(4, 4, 4),
-                               out[_DJ:_IRR].reshape(4, 4, 4))
+        return WheelsetContact(
+            *wheel[:_IN],
+            in_contact,
+            penetration,  # type: ignore[call-arg]
+            out[_GF:_SJ].reshape(4, 4),
+            out[_SJ:_DJ].reshape(4, 4, 4),
+            out[_DJ:_IRR].reshape(4, 4, 4),
+        )
 
-    def evaluate_on_track_into(self, geometry: np.ndarray, speed_mps: float, displacement: np.ndarray,
-                               velocity: np.ndarray, out: np.ndarray, in_contact: np.ndarray) -> None:
+    def evaluate_on_track_into(
+        self,
+        geometry: np.ndarray,
+        speed_mps: float,
+        displacement: np.ndarray,
+        velocity: np.ndarray,
+        out: np.ndarray,
+        in_contact: np.ndarray,
+    ) -> None:
         """One track-service step: from `geometry` (3, 2, 2, 8), the RailGeometry data under the 4
         wheelsets at the contact time and then at the end time, the rail offsets and rates, the
         contact for the absolute wheelset state (4, 4) `displacement`, `velocity`, and the
@@ -238,8 +281,9 @@ def as_state(value: np.ndarray, name: str) -> np.ndarray:
     return a
 
 
-def rail_motion(geometry: RailGeometry, params: ContactParameters, speed_mps: float
-                ) -> tuple[np.ndarray, np.ndarray]:
+def rail_motion(
+    geometry: RailGeometry, params: ContactParameters, speed_mps: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Rail offsets r (n, 4) for the wheelset DOFs (z, y, roll, yaw) at the geometry's n positions
     and their time rates ṙ = V dr/dx (module docstring)."""
     data = np.ascontiguousarray(geometry.data, dtype=np.float64)
@@ -247,8 +291,16 @@ def rail_motion(geometry: RailGeometry, params: ContactParameters, speed_mps: fl
     if data.shape != (3, 2, 2, n):
         raise ValueError(f"RailGeometry.data must have shape (3, 2, 2, n), got {data.shape}")
     offset, rate = np.empty((n, 4)), np.empty((n, 4))
-    _rail(params.conicity, params.wheel_radius_m, params.contact_half_distance_m, float(speed_mps),
-          data, 0, offset, rate)
+    _rail(
+        params.conicity,
+        params.wheel_radius_m,
+        params.contact_half_distance_m,
+        float(speed_mps),
+        data,
+        0,
+        offset,
+        rate,
+    )
     return offset, rate
 
 
@@ -257,8 +309,16 @@ def rail_motion(geometry: RailGeometry, params: ContactParameters, speed_mps: fl
 
 
 @kernel
-def _rail(lam: float, r0: float, b0: float, speed: float, geometry: np.ndarray, first: int,
-          offset: np.ndarray, rate: np.ndarray) -> None:
+def _rail(
+    lam: float,
+    r0: float,
+    b0: float,
+    speed: float,
+    geometry: np.ndarray,
+    first: int,
+    offset: np.ndarray,
+    rate: np.ndarray,
+) -> None:
     """Rail offsets and rates (module docstring) into `offset`, `rate` (n, 4) from the geometry
     columns first … first + n − 1."""
     for w in range(offset.shape[0]):
@@ -281,8 +341,11 @@ def _penetration(c: np.ndarray, q: np.ndarray, s: float) -> float:
     """δ of the wheel on side s (+1 left, −1 right) for the relative displacement q (4,)."""
     sg, cg, lam, r0, b0 = c[_SG], c[_CG], c[_LAM], c[_R0], c[_B0]
     y, phi = q[1], q[2]
-    return (s * sg * (y + r0 * phi) - cg * (q[0] + s * b0 * phi)
-            + cg * (y * phi + 0.5 * (r0 + lam * b0) * phi * phi))
+    return (
+        s * sg * (y + r0 * phi)
+        - cg * (q[0] + s * b0 * phi)
+        + cg * (y * phi + 0.5 * (r0 + lam * b0) * phi * phi)
+    )
 
 
 @kernel
@@ -293,9 +356,23 @@ def _penetrations(c: np.ndarray, dq: np.ndarray, out: np.ndarray) -> None:
 
 
 @kernel
-def _creep(c: np.ndarray, dp: float, sq: float, active: bool, normal: float, n_delta: float,
-           xi: np.ndarray, law: np.ndarray, law_d: np.ndarray, lin: np.ndarray, lin_d: np.ndarray,
-           forces: np.ndarray, df_d_delta: np.ndarray, df_d_xi: np.ndarray, df_dn: np.ndarray) -> float:
+def _creep(
+    c: np.ndarray,
+    dp: float,
+    sq: float,
+    active: bool,
+    normal: float,
+    n_delta: float,
+    xi: np.ndarray,
+    law: np.ndarray,
+    law_d: np.ndarray,
+    lin: np.ndarray,
+    lin_d: np.ndarray,
+    forces: np.ndarray,
+    df_d_delta: np.ndarray,
+    df_d_xi: np.ndarray,
+    df_dn: np.ndarray,
+) -> float:
     """Kalker linear forces and Shen–Hedrick–Elkins saturation (same factor on M_z) of one wheel.
     Writes F = (F_x, F_y, M_z), ∂F/∂δ (including the load's effect through μN), ∂F/∂ξ (3, 3) and
     ∂F/∂N at fixed δ (for the normal damping); returns the utilisation |F|/(μN). `law` … `lin_d`
@@ -305,10 +382,12 @@ def _creep(c: np.ndarray, dp: float, sq: float, active: bool, normal: float, n_d
     d1, d15, d2 = 1.0 if active else 0.0, 1.5 * sq, 2.0 * dp
     for f in range(3):
         for k in range(3):
-            law[f, k] = (p1 * c[_LAW + 3 * f + k] + p15 * c[_LAW + 9 + 3 * f + k]
-                         + p2 * c[_LAW + 18 + 3 * f + k])  # ∂F_lin/∂ξ
-            law_d[f, k] = (d1 * c[_LAW + 3 * f + k] + d15 * c[_LAW + 9 + 3 * f + k]
-                           + d2 * c[_LAW + 18 + 3 * f + k])  # its δ-derivative
+            law[f, k] = (
+                p1 * c[_LAW + 3 * f + k] + p15 * c[_LAW + 9 + 3 * f + k] + p2 * c[_LAW + 18 + 3 * f + k]
+            )  # ∂F_lin/∂ξ
+            law_d[f, k] = (
+                d1 * c[_LAW + 3 * f + k] + d15 * c[_LAW + 9 + 3 * f + k] + d2 * c[_LAW + 18 + 3 * f + k]
+            )  # its δ-derivative
     for f in range(3):
         lin[f] = law[f, 0] * xi[0] + law[f, 1] * xi[1] + law[f, 2] * xi[2]
         lin_d[f] = law_d[f, 0] * xi[0] + law_d[f, 1] * xi[1] + law_d[f, 2] * xi[2]
@@ -337,8 +416,16 @@ def _creep(c: np.ndarray, dp: float, sq: float, active: bool, normal: float, n_d
 
 
 @kernel
-def _contact(c: np.ndarray, dq: np.ndarray, dv: np.ndarray, yaw_rate: np.ndarray, speed: float,
-             out: np.ndarray, penetration: np.ndarray, in_contact: np.ndarray) -> None:
+def _contact(
+    c: np.ndarray,
+    dq: np.ndarray,
+    dv: np.ndarray,
+    yaw_rate: np.ndarray,
+    speed: float,
+    out: np.ndarray,
+    penetration: np.ndarray,
+    in_contact: np.ndarray,
+) -> None:
     """The contact of the 4 wheelsets (ContactModel.evaluate) into `out` (BUFFER_SIZE,) up to the
     damping Jacobian, `penetration` and `in_contact` (4, 2)."""
     sg, cg, lam, r0, b0 = c[_SG], c[_CG], c[_LAM], c[_R0], c[_B0]
@@ -370,8 +457,14 @@ def _contact(c: np.ndarray, dq: np.ndarray, dv: np.ndarray, yaw_rate: np.ndarray
     vectors = np.zeros((4, 4))  # scratch by shape: views cost nothing, allocations do
     d_dq, p_q, p_v, hv = vectors[0], vectors[1], vectors[2], vectors[3]
     triples = np.zeros((6, 3))
-    xi, forces, df_d_delta, df_dn, lin, lin_d = (triples[0], triples[1], triples[2], triples[3],
-                                                 triples[4], triples[5])
+    xi, forces, df_d_delta, df_dn, lin, lin_d = (
+        triples[0],
+        triples[1],
+        triples[2],
+        triples[3],
+        triples[4],
+        triples[5],
+    )
     matrices = np.zeros((3, 3, 3))
     df_d_xi, law, law_d = matrices[0], matrices[1], matrices[2]
     for w in range(4):
@@ -416,8 +509,23 @@ def _contact(c: np.ndarray, dq: np.ndarray, dv: np.ndarray, yaw_rate: np.ndarray
             # ---- creep forces
             saturation = 0.0
             if creep:
-                saturation = _creep(c, dp, sq, active, normal, n_delta, xi, law, law_d, lin, lin_d,
-                                    forces, df_d_delta, df_d_xi, df_dn)
+                saturation = _creep(
+                    c,
+                    dp,
+                    sq,
+                    active,
+                    normal,
+                    n_delta,
+                    xi,
+                    law,
+                    law_d,
+                    lin,
+                    lin_d,
+                    forces,
+                    df_d_delta,
+                    df_d_xi,
+                    df_dn,
+                )
             # ---- generalised forces; P_s for δ and δ̇
             for i in range(4):
                 q_f = 0.0
@@ -434,11 +542,17 @@ def _contact(c: np.ndarray, dq: np.ndarray, dv: np.ndarray, yaw_rate: np.ndarray
             if creep:
                 for i in range(4):
                     for k in range(3):
-                        t_df[i, k] = (t[side, i, 0] * df_d_xi[0, k] + t[side, i, 1] * df_d_xi[1, k]
-                                      + t[side, i, 2] * df_d_xi[2, k])
+                        t_df[i, k] = (
+                            t[side, i, 0] * df_d_xi[0, k]
+                            + t[side, i, 1] * df_d_xi[1, k]
+                            + t[side, i, 2] * df_d_xi[2, k]
+                        )
                     for j in range(8):
-                        jac[i, j] += (t_df[i, 0] * grad[side, 0, j] + t_df[i, 1] * grad[side, 1, j]
-                                      + t_df[i, 2] * grad[side, 2, j])
+                        jac[i, j] += (
+                            t_df[i, 0] * grad[side, 0, j]
+                            + t_df[i, 1] * grad[side, 1, j]
+                            + t_df[i, 2] * grad[side, 2, j]
+                        )
             for i in range(4):
                 for j in range(4):
                     jac[i, j] += p_q[i] * d_dq[j]
@@ -466,8 +580,15 @@ def _contact(c: np.ndarray, dq: np.ndarray, dv: np.ndarray, yaw_rate: np.ndarray
 
 
 @kernel
-def _on_track(c: np.ndarray, geometry: np.ndarray, speed: float, q: np.ndarray, qd: np.ndarray,
-              out: np.ndarray, in_contact: np.ndarray) -> None:
+def _on_track(
+    c: np.ndarray,
+    geometry: np.ndarray,
+    speed: float,
+    q: np.ndarray,
+    qd: np.ndarray,
+    out: np.ndarray,
+    in_contact: np.ndarray,
+) -> None:
     """ContactModel.evaluate_on_track: rail at geometry columns 0–3 (contact time), 4–7 (end)."""
     work = np.empty((5, 4, 4))
     rail, rail_rate, dq, dv = work[0], work[1], work[2], work[3]
@@ -484,5 +605,13 @@ def _on_track(c: np.ndarray, geometry: np.ndarray, speed: float, q: np.ndarray, 
         for side in range(2):
             for d in range(2):
                 irregularity[w, side, d] = geometry[0, d, side, w]
-    _rail(c[_LAM], c[_R0], c[_B0], speed, geometry, 4, out[_OFF:_RATE].reshape(4, 4),
-          out[_RATE:_END].reshape(4, 4))
+    _rail(
+        c[_LAM],
+        c[_R0],
+        c[_B0],
+        speed,
+        geometry,
+        4,
+        out[_OFF:_RATE].reshape(4, 4),
+        out[_RATE:_END].reshape(4, 4),
+    )

@@ -50,13 +50,16 @@ class ConstantModel:
 
 def _serve_patterns(session: zenoh.Session, busy_wait: bool) -> list[Any]:
     """The far side; `busy_wait` when it runs in a process of its own (as the service does)."""
+
     def on_query(query: zenoh.Query) -> None:
         with query:
             query.payload.to_bytes()  # type: ignore[union-attr]
             query.reply("bench/queryable", REPLY)
 
-    pubs = {wait: session.declare_publisher(f"bench/reply/{wait}", congestion_control=BLOCK, express=True)
-            for wait in ("blocking", "busy")}
+    pubs = {
+        wait: session.declare_publisher(f"bench/reply/{wait}", congestion_control=BLOCK, express=True)
+        for wait in ("blocking", "busy")
+    }
 
     def on_request(sample: zenoh.Sample) -> None:
         sample.payload.to_bytes()
@@ -69,8 +72,9 @@ def _serve_patterns(session: zenoh.Session, busy_wait: bool) -> list[Any]:
         # the far side of the busy-waiting pattern waits as the track service does
         *([BusyServer(session, "bench/request/busy", on_request, DEFAULT_BUSY_WAIT_S)] if busy_wait else []),
         session.liveliness().declare_token("bench/alive"),
-        TrackService(session, None, model_factory=ConstantModel,
-                     busy_wait_s=DEFAULT_BUSY_WAIT_S if busy_wait else 0.0),
+        TrackService(
+            session, None, model_factory=ConstantModel, busy_wait_s=DEFAULT_BUSY_WAIT_S if busy_wait else 0.0
+        ),
     ]
 
 
@@ -138,8 +142,9 @@ def summarise(label: str, samples: list[float]) -> dict[str, Any]:
     return {"path": label, "median_us": statistics.median(xs), "p5_us": q[0], "p95_us": q[-1]}
 
 
-def measure(client: zenoh.Session, place: str, n: int, rounds: int,
-            other_process: bool = False) -> list[dict[str, Any]]:
+def measure(
+    client: zenoh.Session, place: str, n: int, rounds: int, other_process: bool = False
+) -> list[dict[str, Any]]:
     """Alternate the methods `rounds` times: on 2 cores runs are bimodal (scheduling). Busy-waiting
     only between processes (in one, the two waiting threads would contend for the GIL)."""
     _wait_alive(client)

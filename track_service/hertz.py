@@ -170,4 +170,3 @@ def linearised_normal_stiffness(normal_force_N: float, params: ContactParameters
     """
     n = number(normal_force_N, "normal_force_N", ge=0.0)
     return float(hertz_contact(n, shape_for(params)).tangent_stiffness_Npm)
-

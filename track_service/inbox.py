@@ -47,11 +47,13 @@ def on_delivering_thread(callback: Callable[[zenoh.Sample], Any]) -> Any:
     without the option: the callable as it is."""
     handler: Callable[[zenoh.Sample], Any] = callback
     if not isinstance(callback, types.BuiltinFunctionType):
+
         def handler(sample: zenoh.Sample) -> None:
             try:
                 callback(sample)
             except KeyboardInterrupt:
                 _Interrupt.pending = True
+
     try:
         return zenoh.handlers.Callback(handler, indirect=False)
     except (AttributeError, TypeError):
@@ -117,12 +119,18 @@ class BusyServer:
     busy-waits for the next sample during `busy_wait_s` after each one (a run's next request
     comes within a millisecond), then blocks until traffic resumes. `handle` must not raise."""
 
-    def __init__(self, session: zenoh.Session, key_expr: str,
-                 handle: Callable[[zenoh.Sample], None], busy_wait_s: float) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        handle: Callable[[zenoh.Sample], None],
+        busy_wait_s: float,
+    ) -> None:
         self._key_expr = key_expr
         self._inbox = Inbox(session, key_expr, busy_wait=True)
-        self._thread = threading.Thread(target=self._serve, args=(handle, busy_wait_s),
-                                        name=f"railcosim serve {key_expr}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._serve, args=(handle, busy_wait_s), name=f"railcosim serve {key_expr}", daemon=True
+        )
         self._thread.start()
 
     def _serve(self, handle: Callable[[zenoh.Sample], None], busy_wait_s: float) -> None:

@@ -168,18 +168,26 @@ class Harmonic(Irregularity):
         shift = 0.5 * math.pi * (order + (1 if self.cosine else 0))
         object.__setattr__(self, "wavenumber_rad_per_m", k)
         object.__setattr__(self, "order_phase_rad", side_phase + shift)
-        object.__setattr__(self, "order_scale", self.amplitude_m * k**order
-                           * np.asarray(self.side_weight)[None, :, None])
+        object.__setattr__(
+            self, "order_scale", self.amplitude_m * k**order * np.asarray(self.side_weight)[None, :, None]
+        )
 
     def _flatten(self, plan: CompiledIrregularity, chain: _Chain) -> None:
         plan.add_harmonic(self, chain)
 
 
-def harmonic_vertical(amplitude_m: float, wavelength_m: float, lag_deg: float = 0.0,
-                      phase_deg: float = 0.0) -> Harmonic:
+def harmonic_vertical(
+    amplitude_m: float, wavelength_m: float, lag_deg: float = 0.0, phase_deg: float = 0.0
+) -> Harmonic:
     """z_L = A sin θ, z_R = A sin(θ − lag): the right rail behind the left by `lag_deg`."""
-    return Harmonic(amplitude_m, wavelength_m, math.radians(phase_deg), VERTICAL, (1.0, 1.0),
-                    (0.0, -math.radians(lag_deg)))
+    return Harmonic(
+        amplitude_m,
+        wavelength_m,
+        math.radians(phase_deg),
+        VERTICAL,
+        (1.0, 1.0),
+        (0.0, -math.radians(lag_deg)),
+    )
 
 
 def harmonic_lateral(amplitude_m: float, wavelength_m: float, phase_deg: float = 0.0) -> Harmonic:
@@ -197,14 +205,17 @@ def harmonic_gauge(amplitude_m: float, wavelength_m: float, phase_deg: float = 0
     return Harmonic(amplitude_m, wavelength_m, math.radians(phase_deg), LATERAL, (0.5, -0.5))
 
 
-def hunting(amplitude_m: float, wavelength_m: float | None = None, phase_deg: float = 0.0,
-            contact: ContactParameters | None = None) -> Harmonic:
+def hunting(
+    amplitude_m: float,
+    wavelength_m: float | None = None,
+    phase_deg: float = 0.0,
+    contact: ContactParameters | None = None,
+) -> Harmonic:
     """Kinematic hunting input y = A cos θ on both rails; without a wavelength, Klingel's
     wavelength of `contact` (default parameters: 18.234 m)."""
     if wavelength_m is None:
         wavelength_m = (contact or ContactParameters()).klingel_wavelength_m()
-    return Harmonic(amplitude_m, wavelength_m, math.radians(phase_deg), LATERAL, (1.0, 1.0),
-                    cosine=True)
+    return Harmonic(amplitude_m, wavelength_m, math.radians(phase_deg), LATERAL, (1.0, 1.0), cosine=True)
 
 
 # ---------------------------------------------------------------- stochastic spectra (§5.2)
@@ -241,8 +252,9 @@ GERMAN_LEVELS: dict[str, tuple[float, float, float]] = {
 }
 
 
-def spectral_density(spectrum: str, component: str, omega_radpm: ArrayLike,
-                     track_class: int | None = None) -> np.ndarray:
+def spectral_density(
+    spectrum: str, component: str, omega_radpm: ArrayLike, track_class: int | None = None
+) -> np.ndarray:
     """One-sided PSD S(Ω) [m²/(rad/m)] of `component` for `spectrum` at spatial angular
     frequencies Ω [rad/m]. Cross-level is the height difference z_L − z_R, gauge the widening."""
     o2 = np.asarray(omega_radpm, dtype=float) ** 2
@@ -336,8 +348,9 @@ class StochasticIrregularity(Irregularity):
             omega = lo + width * rng.random(bands)
             phase = 2.0 * math.pi * rng.random(bands)
             direction, weight = _COMPONENT_RAILS[name]
-            self._parts[name] = _Cosines(omega, scale * np.sqrt(2.0 * band_var), phase, direction,
-                                         np.asarray(weight))
+            self._parts[name] = _Cosines(
+                omega, scale * np.sqrt(2.0 * band_var), phase, direction, np.asarray(weight)
+            )
         self._table_origin_index = 0
         self._table = np.zeros((3, 2, 2, 0))  # exact values at nodes k·dx, k from the origin index
         self._coef = np.zeros((0, 6, 4))  # quintic per interval: (interval, power of t, channel)
@@ -359,10 +372,10 @@ class StochasticIrregularity(Irregularity):
         parts[0, _CP_DIRECTION], parts[0, _CP_LEFT], parts[0, _CP_RIGHT] = VERTICAL, 1.0, 0.0
         out = np.empty_like(x)
         for start in range(0, x.size, 65536):  # bounded memory for long tracks
-            xs = x[start:start + 65536]
+            xs = x[start : start + 65536]
             block = np.zeros((3, 2, 2, xs.size))
             _run(xs, block, _NO_HARMONICS, _NO_CHAINS, cosines, parts, _NO_COEF, _NO_TABLES)
-            out[start:start + 65536] = block[0, VERTICAL, LEFT]
+            out[start : start + 65536] = block[0, VERTICAL, LEFT]
         return out
 
     def accumulate_exact(self, x_m: np.ndarray, out: np.ndarray) -> None:
@@ -415,14 +428,16 @@ def _quintic_coefficients(nodes: np.ndarray, h: float) -> np.ndarray:
     f0, d0, c0 = f[0, :, :-1], h * f[1, :, :-1], h * h * f[2, :, :-1]
     f1, d1, c1 = f[0, :, 1:], h * f[1, :, 1:], h * h * f[2, :, 1:]
     jump = f1 - f0
-    coef = np.stack([
-        f0,
-        d0,
-        0.5 * c0,
-        10.0 * jump - 6.0 * d0 - 4.0 * d1 - 1.5 * c0 + 0.5 * c1,
-        -15.0 * jump + 8.0 * d0 + 7.0 * d1 + 1.5 * c0 - c1,
-        6.0 * jump - 3.0 * d0 - 3.0 * d1 - 0.5 * c0 + 0.5 * c1,
-    ])  # (power, channel, interval)
+    coef = np.stack(
+        [
+            f0,
+            d0,
+            0.5 * c0,
+            10.0 * jump - 6.0 * d0 - 4.0 * d1 - 1.5 * c0 + 0.5 * c1,
+            -15.0 * jump + 8.0 * d0 + 7.0 * d1 + 1.5 * c0 - c1,
+            6.0 * jump - 3.0 * d0 - 3.0 * d1 - 0.5 * c0 + 0.5 * c1,
+        ]
+    )  # (power, channel, interval)
     return np.ascontiguousarray(coef.transpose(2, 0, 1))
 
 
@@ -458,8 +473,16 @@ def _cosine_arrays(parts: Sequence[_Cosines]) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(np.concatenate(rows)), np.array(meta, dtype=float).reshape(-1, 6)
 
 
-def _run(x_m: ArrayLike, out: np.ndarray, harmonics: np.ndarray, chains: np.ndarray, cosines: np.ndarray,
-         cosine_parts: np.ndarray, coef: np.ndarray, tables: np.ndarray) -> int:
+def _run(
+    x_m: ArrayLike,
+    out: np.ndarray,
+    harmonics: np.ndarray,
+    chains: np.ndarray,
+    cosines: np.ndarray,
+    cosine_parts: np.ndarray,
+    coef: np.ndarray,
+    tables: np.ndarray,
+) -> int:
     """`_accumulate` on any 1-D positions and (3, 2, 2, n) output (the kernel wants C float64
     arrays of matching shapes and does not check them)."""
     x = np.ascontiguousarray(x_m, dtype=np.float64)
@@ -493,7 +516,7 @@ class CompiledIrregularity:
         self._chains = np.zeros((len(self._chain_ids), 1 + 2 * depth))
         for chain, index in self._chain_ids.items():
             self._chains[index, 0] = len(chain)
-            self._chains[index, 1:1 + 2 * len(chain)] = np.ravel(chain)
+            self._chains[index, 1 : 1 + 2 * len(chain)] = np.ravel(chain)
         self._gather_tables()
 
     # ---- building
@@ -508,8 +531,8 @@ class CompiledIrregularity:
         row = np.zeros(_H_COLUMNS)
         row[_H_K], row[_H_DIRECTION] = h.wavenumber_rad_per_m, h.direction
         row[_H_CHAIN] = self._chain(chain)
-        row[_H_PHASE:_H_PHASE + 6] = h.order_phase_rad.ravel()  # (order, side)
-        row[_H_SCALE:_H_SCALE + 6] = h.order_scale.ravel()
+        row[_H_PHASE : _H_PHASE + 6] = h.order_phase_rad.ravel()  # (order, side)
+        row[_H_SCALE : _H_SCALE + 6] = h.order_scale.ravel()
         self._harmonic_rows.append(row)
 
     def add_cosines(self, cosines: np.ndarray, parts: np.ndarray, chain: _Chain) -> None:
@@ -530,8 +553,9 @@ class CompiledIrregularity:
         if len(self._table_models) == 1:
             self._coef = self._table_models[0][0]._coef  # no copy
         else:
-            self._coef = np.ascontiguousarray(np.concatenate(
-                [_NO_COEF] + [model._coef for model, _ in self._table_models]))
+            self._coef = np.ascontiguousarray(
+                np.concatenate([_NO_COEF] + [model._coef for model, _ in self._table_models])
+            )
         self._tables = np.zeros((len(self._table_models), 5))
         first = 0
         for row, (model, chain) in zip(self._tables, self._table_models, strict=True):
@@ -543,8 +567,18 @@ class CompiledIrregularity:
     def accumulate(self, x_m: ArrayLike, out: np.ndarray) -> None:
         """Add the model's (3, 2, 2, n) geometry at the 1-D positions `x_m` to `out`."""
         x = np.ascontiguousarray(x_m, dtype=np.float64)
-        while (missing := _run(x, out, self._harmonics, self._chains, self._cosines, self._cosine_parts,
-                               self._coef, self._tables)) >= 0:
+        while (
+            missing := _run(
+                x,
+                out,
+                self._harmonics,
+                self._chains,
+                self._cosines,
+                self._cosine_parts,
+                self._coef,
+                self._tables,
+            )
+        ) >= 0:
             if not np.all(np.isfinite(x)):
                 raise ValueError("track positions must be finite")
             self._table_models[missing][0]._ensure_covers(x)  # rare: every ~1000 table nodes
@@ -565,8 +599,11 @@ def _ramp(start: float, length: float, x: float) -> tuple[float, float, float]:
     if length <= 0.0:
         return (1.0 if x >= start else 0.0), 0.0, 0.0
     s = min(max((x - start) / length, 0.0), 1.0)
-    return (s**3 * (10.0 - 15.0 * s + 6.0 * s * s), 30.0 * s**2 * (1.0 - s) ** 2 / length,
-            60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (length * length))
+    return (
+        s**3 * (10.0 - 15.0 * s + 6.0 * s * s),
+        30.0 * s**2 * (1.0 - s) ** 2 / length,
+        60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (length * length),
+    )
 
 
 @kernel
@@ -596,8 +633,16 @@ def _ramped(chains: np.ndarray, chain: int, x: np.ndarray, inner: np.ndarray, ou
 
 
 @kernel
-def _accumulate(harmonics: np.ndarray, chains: np.ndarray, cosines: np.ndarray, cosine_parts: np.ndarray,
-                coef: np.ndarray, tables: np.ndarray, x: np.ndarray, out: np.ndarray) -> int:
+def _accumulate(
+    harmonics: np.ndarray,
+    chains: np.ndarray,
+    cosines: np.ndarray,
+    cosine_parts: np.ndarray,
+    coef: np.ndarray,
+    tables: np.ndarray,
+    x: np.ndarray,
+    out: np.ndarray,
+) -> int:
     """Add the flattened model at the positions x (n,) to out (3, 2, 2, n). Returns −1, or, adding
     nothing, the index of the first table that does not cover every x."""
     n = x.size
@@ -665,8 +710,10 @@ def _accumulate(harmonics: np.ndarray, chains: np.ndarray, cosines: np.ndarray, 
 
 
 def _harmonic_from_table(kind: str, table: Any, path: str, contact: ContactParameters) -> Harmonic:
-    optional = {"vertical": ("lag_deg", "phase_deg"), "hunting": ("wavelength_m", "phase_deg",
-                "conicity", "wheel_radius_m", "contact_half_distance_m")}.get(kind, ("phase_deg",))
+    optional = {
+        "vertical": ("lag_deg", "phase_deg"),
+        "hunting": ("wavelength_m", "phase_deg", "conicity", "wheel_radius_m", "contact_half_distance_m"),
+    }.get(kind, ("phase_deg",))
     required = ("amplitude_m",) if kind == "hunting" else ("amplitude_m", "wavelength_m")
     v.table(table, path, required + optional, required)
     name = lambda key: v.join(path, key)  # noqa: E731
@@ -678,21 +725,34 @@ def _harmonic_from_table(kind: str, table: Any, path: str, contact: ContactParam
         else:
             lam = v.number(table.get("conicity", contact.conicity), name("conicity"), gt=0.0)
             r0 = v.number(table.get("wheel_radius_m", contact.wheel_radius_m), name("wheel_radius_m"), gt=0.0)
-            b0 = v.number(table.get("contact_half_distance_m", contact.contact_half_distance_m),
-                          name("contact_half_distance_m"), gt=0.0)
+            b0 = v.number(
+                table.get("contact_half_distance_m", contact.contact_half_distance_m),
+                name("contact_half_distance_m"),
+                gt=0.0,
+            )
             wavelength = klingel_wavelength_m(lam, r0, b0)
         return hunting(amplitude, wavelength, phase)
     wavelength = v.number(table["wavelength_m"], name("wavelength_m"), gt=0.0)
     if kind == "vertical":
         lag = v.number(table.get("lag_deg", 0.0), name("lag_deg"))
         return harmonic_vertical(amplitude, wavelength, lag, phase)
-    factory = {"lateral": harmonic_lateral, "cross_level": harmonic_cross_level,
-               "gauge": harmonic_gauge}[kind]
+    factory = {"lateral": harmonic_lateral, "cross_level": harmonic_cross_level, "gauge": harmonic_gauge}[
+        kind
+    ]
     return factory(amplitude, wavelength, phase)
 
 
-_STOCHASTIC_KEYS = ("spectrum", "track_class", "components", "seed", "wavelength_min_m",
-                    "wavelength_max_m", "bands", "scale", "table_dx_m")
+_STOCHASTIC_KEYS = (
+    "spectrum",
+    "track_class",
+    "components",
+    "seed",
+    "wavelength_min_m",
+    "wavelength_max_m",
+    "bands",
+    "scale",
+    "table_dx_m",
+)
 
 
 def _stochastic_from_table(table: Any, path: str) -> StochasticIrregularity:
@@ -732,8 +792,9 @@ def _stochastic_from_table(table: Any, path: str) -> StochasticIrregularity:
 CONFIG_KEYS = ("vertical", "lateral", "cross_level", "gauge", "hunting", "stochastic")
 
 
-def from_config(mapping: Mapping[str, Any] | None, contact: ContactParameters | None = None,
-                path: str = "track") -> IrregularitySum:
+def from_config(
+    mapping: Mapping[str, Any] | None, contact: ContactParameters | None = None, path: str = "track"
+) -> IrregularitySum:
     """The sum of the models in a scenario-style table with optional keys vertical, lateral,
     cross_level, gauge, hunting, stochastic — each a table or a list of tables (summed).
 
@@ -754,4 +815,3 @@ def from_config(mapping: Mapping[str, Any] | None, contact: ContactParameters | 
             else:
                 parts.append(_harmonic_from_table(kind, item, item_path, contact))
     return IrregularitySum(tuple(parts))
-

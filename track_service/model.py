@@ -72,8 +72,9 @@ class TrackModel:
         (`track.lead_in_m`, default 0: fade the irregularities in over that length from the front
         wheelset's start position);
         every error names the key (``speed_mps``, ``track.vertical.wavelength_m``, ``contact.conicity``…)."""
-        v.table(mapping, "", ("speed_mps", "wheelset_x_m", "start_position_m", "track", "contact"),
-                ("speed_mps",))
+        v.table(
+            mapping, "", ("speed_mps", "wheelset_x_m", "start_position_m", "track", "contact"), ("speed_mps",)
+        )
         speed = v.number(mapping["speed_mps"], "speed_mps", ge=0.0)
         wheelset_x = mapping.get("wheelset_x_m", DEFAULT_WHEELSET_X_M)
         if not isinstance(wheelset_x, list | tuple) or len(wheelset_x) != 4:
@@ -116,12 +117,25 @@ class TrackModel:
         """Contact at `time_s` for wheelset displacements/velocities (4, 4) in DOF order
         (z, y, roll, yaw); rail offsets and rates at `end_time_s`."""
         buffer, in_contact = np.empty(BUFFER_SIZE), np.empty((4, 2), dtype=np.bool_)
-        self.evaluate_into(time_s, end_time_s, as_state(displacement, "displacement"),
-                           as_state(velocity, "velocity"), buffer, in_contact)
+        self.evaluate_into(
+            time_s,
+            end_time_s,
+            as_state(displacement, "displacement"),
+            as_state(velocity, "velocity"),
+            buffer,
+            in_contact,
+        )
         return ContactResult.from_buffer(int(step), float(time_s), float(end_time_s), buffer, in_contact)
 
-    def evaluate_into(self, time_s: float, end_time_s: float, displacement: np.ndarray,
-                      velocity: np.ndarray, out: np.ndarray, in_contact: np.ndarray) -> None:
+    def evaluate_into(
+        self,
+        time_s: float,
+        end_time_s: float,
+        displacement: np.ndarray,
+        velocity: np.ndarray,
+        out: np.ndarray,
+        in_contact: np.ndarray,
+    ) -> None:
         """`evaluate` without the checks and allocations, for the service's per-step path: writes
         every array of the result into `out` (BUFFER_SIZE,), the layout of ContactResult.from_buffer
         and of the contact reply's body (so `out` may be a view of the reply message), and
@@ -133,8 +147,9 @@ class TrackModel:
         else:
             geometry = self._rail_geometry(time_s, end_time_s)
         # One compiled call writes every array of the result into one buffer (the wire body).
-        self.contact_model.evaluate_on_track_into(geometry, self.speed_mps, displacement, velocity, out,
-                                                  in_contact)
+        self.contact_model.evaluate_on_track_into(
+            geometry, self.speed_mps, displacement, velocity, out, in_contact
+        )
 
     def prepare(self, time_s: float, end_time_s: float) -> None:
         """Compute the track under the wheelsets for a step expected next, so that `evaluate_into`
@@ -153,8 +168,12 @@ class TrackModel:
         self._geometry.accumulate(x, geometry)
         return geometry
 
-    def evaluate_relative(self, relative_displacement: np.ndarray, relative_velocity: np.ndarray,
-                          yaw_rate_radps: np.ndarray | None = None) -> WheelsetContact:
+    def evaluate_relative(
+        self,
+        relative_displacement: np.ndarray,
+        relative_velocity: np.ndarray,
+        yaw_rate_radps: np.ndarray | None = None,
+    ) -> WheelsetContact:
         """Contact for states given relative to the rail (yaw rate: absolute, default the relative
         one, i.e. a straight track)."""
         dv = np.asarray(relative_velocity, dtype=float)
@@ -184,17 +203,25 @@ def warm_up() -> float:
     service's first reply would otherwise miss its client's timeout on a fresh machine.
     Returns the seconds taken."""
     start = time.perf_counter()
-    model = TrackModel.from_config({"speed_mps": 10.0, "track": {
-        "lead_in_m": 1.0, "vertical": {"amplitude_m": 1e-3, "wavelength_m": 10.0},
-        "stochastic": {"spectrum": "fra", "track_class": 6, "bands": 2, "wavelength_max_m": 3.0}}})
+    model = TrackModel.from_config(
+        {
+            "speed_mps": 10.0,
+            "track": {
+                "lead_in_m": 1.0,
+                "vertical": {"amplitude_m": 1e-3, "wavelength_m": 10.0},
+                "stochastic": {"spectrum": "fra", "track_class": 6, "bands": 2, "wavelength_max_m": 3.0},
+            },
+        }
+    )
     zero = np.zeros((4, 4))
     model.evaluate(0, 0.0, 1e-3, model.static_relative_displacement(), zero)  # irregularity, _on_track
     # the service's fast path hands _on_track read-only views of the request bytes, another
     # specialisation: unwarmed, a service's first reply loaded it (16 ms) or, on a fresh machine,
     # compiled it (1.4 s) — measured 2026-12-13, docs/startup.md
     request = np.frombuffer(bytes(2 * 16 * 8)).reshape(2, 4, 4)
-    model.evaluate_into(0.0, 1e-3, request[0], request[1], np.empty(BUFFER_SIZE),
-                        np.empty((4, 2), dtype=np.bool_))
+    model.evaluate_into(
+        0.0, 1e-3, request[0], request[1], np.empty(BUFFER_SIZE), np.empty((4, 2), dtype=np.bool_)
+    )
     model.rail_motion(0.0)  # _rail alone
     model.evaluate_relative(zero, zero)  # _contact alone
     model.contact_model.penetration_m(zero)

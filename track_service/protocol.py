@@ -447,8 +447,16 @@ class ContactReplyEncoder:
     def seal(self, step: int, time_ns: int, end_time_ns: int, seq: int) -> bytearray:
         """The reply whose body the caller wrote into `body` (0/1 contact flags): checked, headed."""
         _check_finite(self._values, _REPLY_SLICES, "contact reply")
-        _pack_header(self._buf, Kind.CONTACT_REPLY, self.run_id, step, time_ns, end_time_ns, seq,
-                     FIXED_BODY_SIZE[Kind.CONTACT_REPLY])
+        _pack_header(
+            self._buf,
+            Kind.CONTACT_REPLY,
+            self.run_id,
+            step,
+            time_ns,
+            end_time_ns,
+            seq,
+            FIXED_BODY_SIZE[Kind.CONTACT_REPLY],
+        )
         return self._buf
 
     def encode(self, result: ContactResult, time_ns: int, end_time_ns: int, seq: int) -> bytearray:
@@ -514,21 +522,31 @@ class ContactReplyReader:
     def expected_header(self, step: int, time_ns: int, end_time_ns: int, seq: int) -> bytes | None:
         """The header the reply to that request has, or None if no reply can have it."""
         try:
-            return HEADER.pack(MAGIC, VERSION, Kind.CONTACT_REPLY, self._digest, step, time_ns,
-                               end_time_ns, seq, _REPLY_BODY)
+            return HEADER.pack(
+                MAGIC, VERSION, Kind.CONTACT_REPLY, self._digest, step, time_ns, end_time_ns, seq, _REPLY_BODY
+            )
         except struct.error:
             return None
 
-    def read_values(self, data: bytes, step: int, time_ns: int, end_time_ns: int,
-                    seq: int) -> ContactValues | None:
+    def read_values(
+        self, data: bytes, step: int, time_ns: int, end_time_ns: int, seq: int
+    ) -> ContactValues | None:
         header = self.expected_header(step, time_ns, end_time_ns, seq)
         if header is None:
             return None
         values = np.empty(_REPLY_BODY // 8)
         in_contact = np.empty(ARRAY_FIELDS["in_contact"], dtype=np.bool_)
-        if not self._read(data, len(data), header, HEADER_SIZE, values.size, _IN_CONTACT.start,
-                          _IN_CONTACT.stop - _IN_CONTACT.start, self._pointer(values),
-                          self._pointer(in_contact)):
+        if not self._read(
+            data,
+            len(data),
+            header,
+            HEADER_SIZE,
+            values.size,
+            _IN_CONTACT.start,
+            _IN_CONTACT.stop - _IN_CONTACT.start,
+            self._pointer(values),
+            self._pointer(in_contact),
+        ):
             return None
         return ContactValues(step, ns_to_s(time_ns), ns_to_s(end_time_ns), values, in_contact)
 
@@ -602,8 +620,16 @@ class VehicleStateEncoder:
             raise BadSizeError(f"vehicle state has shape {np.shape(outputs)}, expected (75,)")
         self._values[...] = outputs
         _check_finite(self._values, _VEHICLE_STATE_SLICES, "vehicle state")
-        _pack_header(self._buf, Kind.VEHICLE_STATE, self.run_id, step, time_ns, time_ns, 0,
-                     FIXED_BODY_SIZE[Kind.VEHICLE_STATE])
+        _pack_header(
+            self._buf,
+            Kind.VEHICLE_STATE,
+            self.run_id,
+            step,
+            time_ns,
+            time_ns,
+            0,
+            FIXED_BODY_SIZE[Kind.VEHICLE_STATE],
+        )
         return self._buf
 
 

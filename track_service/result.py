@@ -72,9 +72,14 @@ def _blocks() -> tuple[tuple[slice, tuple[int, ...], bool], ...]:
             runs[-1][0].append(name)
         else:
             runs.append(([name], shape))
-    return tuple((slice(FIELD_SLICES[names[0]].start, FIELD_SLICES[names[-1]].stop),
-                  shape if len(names) == 1 else (len(names), *shape), len(names) == 1)
-                 for names, shape in runs)
+    return tuple(
+        (
+            slice(FIELD_SLICES[names[0]].start, FIELD_SLICES[names[-1]].stop),
+            shape if len(names) == 1 else (len(names), *shape),
+            len(names) == 1,
+        )
+        for names, shape in runs
+    )
 
 
 _BLOCKS = _blocks()
@@ -114,19 +119,27 @@ class ContactResult:
                 raise ValueError(f"ContactResult.{name} has shape {np.shape(value)}, expected {shape}")
 
     @classmethod
-    def from_buffer(cls, step: int, time_s: float, end_time_s: float, buffer: np.ndarray,
-                    in_contact: np.ndarray) -> ContactResult:
+    def from_buffer(
+        cls, step: int, time_s: float, end_time_s: float, buffer: np.ndarray, in_contact: np.ndarray
+    ) -> ContactResult:
         """A result whose float arrays are views of `buffer` — a C-contiguous float64 array of
         BUFFER_SIZE holding every array field in ARRAY_FIELDS order (FIELD_SLICES) — and whose
         `in_contact` is the bool (4, 2) array given (the buffer's slot for it is refreshed from it
         when `packed` is asked). The per-step constructor of producers that write one buffer (the
         contact kernel, the reply decoder): only the buffer is checked, every field's shape
         follows from the layout. The caller hands the arrays over (no copies are made)."""
-        if (not isinstance(buffer, np.ndarray) or buffer.dtype != np.float64 or buffer.shape != (BUFFER_SIZE,)
-                or not buffer.flags.c_contiguous):
+        if (
+            not isinstance(buffer, np.ndarray)
+            or buffer.dtype != np.float64
+            or buffer.shape != (BUFFER_SIZE,)
+            or not buffer.flags.c_contiguous
+        ):
             raise ValueError(f"ContactResult.from_buffer needs a C-contiguous float64 array of {BUFFER_SIZE}")
-        if (not isinstance(in_contact, np.ndarray) or in_contact.dtype != np.bool_
-                or in_contact.shape != ARRAY_FIELDS["in_contact"]):
+        if (
+            not isinstance(in_contact, np.ndarray)
+            or in_contact.dtype != np.bool_
+            or in_contact.shape != ARRAY_FIELDS["in_contact"]
+        ):
             raise ValueError("ContactResult.from_buffer needs in_contact as a bool (4, 2) array")
         views: list[np.ndarray] = []
         for sl, shape, single in _BLOCKS:
@@ -171,8 +184,15 @@ class ContactValues:
 
     __slots__ = ("_result", "end_time_s", "in_contact", "step", "time_s", "values")
 
-    def __init__(self, step: int, time_s: float, end_time_s: float, values: np.ndarray,
-                 in_contact: np.ndarray, result: ContactResult | None = None) -> None:
+    def __init__(
+        self,
+        step: int,
+        time_s: float,
+        end_time_s: float,
+        values: np.ndarray,
+        in_contact: np.ndarray,
+        result: ContactResult | None = None,
+    ) -> None:
         self.step, self.time_s, self.end_time_s = step, time_s, end_time_s
         self.values, self.in_contact = values, in_contact  # (BUFFER_SIZE,) float64, (4, 2) bool
         self._result = result
@@ -182,10 +202,17 @@ class ContactValues:
         """The values of a ContactResult (its own buffer if it has one), keeping it as the result."""
         values = result.packed()
         if values is None:
-            values = np.concatenate([np.asarray(getattr(result, name), dtype=np.float64).ravel()
-                                     for name in ARRAY_FIELDS])
-        return cls(result.step, result.time_s, result.end_time_s, values,
-                   np.asarray(result.in_contact, dtype=np.bool_), result)
+            values = np.concatenate(
+                [np.asarray(getattr(result, name), dtype=np.float64).ravel() for name in ARRAY_FIELDS]
+            )
+        return cls(
+            result.step,
+            result.time_s,
+            result.end_time_s,
+            values,
+            np.asarray(result.in_contact, dtype=np.bool_),
+            result,
+        )
 
     def packed(self) -> np.ndarray:
         """The values, `in_contact` written into its slots (as ContactResult.packed): what a
@@ -195,6 +222,7 @@ class ContactValues:
 
     def result(self) -> ContactResult:
         if self._result is None:
-            self._result = ContactResult.from_buffer(self.step, self.time_s, self.end_time_s,
-                                                     self.values, self.in_contact)
+            self._result = ContactResult.from_buffer(
+                self.step, self.time_s, self.end_time_s, self.values, self.in_contact
+            )
         return self._result

@@ -26,8 +26,15 @@ from typing import Any
 SCHEMA_URI = "https://railcosim.invalid/schemas/"  # every document's $id is SCHEMA_URI + file name
 PACKAGES = ("track_service", "orchestrator")
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
-_KINDS = {"number": "a number", "integer": "an integer", "string": "a string", "boolean": "true or false",
-          "object": "a table", "array": "a list", "null": "null"}
+_KINDS = {
+    "number": "a number",
+    "integer": "an integer",
+    "string": "a string",
+    "boolean": "true or false",
+    "object": "a table",
+    "array": "a list",
+    "null": "null",
+}
 
 
 def document(name: str) -> dict[str, Any]:
@@ -93,18 +100,25 @@ def _validator(schema_json: str) -> Any:  # keyed by text: schemas are dicts (un
     def is_integer(_: Any, x: Any) -> bool:
         return isinstance(x, numbers.Integral) and not isinstance(x, bool)
 
-    checker = jsonschema.Draft202012Validator.TYPE_CHECKER.redefine_many({
-        "number": is_number, "integer": is_integer,
-        "object": lambda _, x: isinstance(x, Mapping), "array": lambda _, x: isinstance(x, list | tuple)})
+    checker = jsonschema.Draft202012Validator.TYPE_CHECKER.redefine_many(
+        {
+            "number": is_number,
+            "integer": is_integer,
+            "object": lambda _, x: isinstance(x, Mapping),
+            "array": lambda _, x: isinstance(x, list | tuple),
+        }
+    )
 
     def finite(_: Any, wanted: bool, x: Any, __: Any) -> Iterable[Any]:
         if wanted and is_number(None, x) and not _is_finite(x):
             yield jsonschema.ValidationError(f"{x!r} is not finite")
 
-    cls = jsonschema.validators.extend(jsonschema.Draft202012Validator, {"finite": finite},
-                                     type_checker=checker)
+    cls = jsonschema.validators.extend(
+        jsonschema.Draft202012Validator, {"finite": finite}, type_checker=checker
+    )
     registry = Registry().with_resources(
-        (doc["$id"], Resource.from_contents(doc)) for doc in _documents().values())
+        (doc["$id"], Resource.from_contents(doc)) for doc in _documents().values()
+    )
     return cls(json.loads(schema_json), registry=registry)
 
 
@@ -155,11 +169,17 @@ def _bound(x: float) -> str:
 
 
 def _range(schema: Mapping[str, Any]) -> str:
-    """"in (0, 500] km/h", "> 0", "an integer in [1, 10000]"."""
-    lo = ("(", schema["exclusiveMinimum"]) if "exclusiveMinimum" in schema else (
-        ("[", schema["minimum"]) if "minimum" in schema else None)
-    hi = (")", schema["exclusiveMaximum"]) if "exclusiveMaximum" in schema else (
-        ("]", schema["maximum"]) if "maximum" in schema else None)
+    """ "in (0, 500] km/h", "> 0", "an integer in [1, 10000]"."""
+    lo = (
+        ("(", schema["exclusiveMinimum"])
+        if "exclusiveMinimum" in schema
+        else (("[", schema["minimum"]) if "minimum" in schema else None)
+    )
+    hi = (
+        (")", schema["exclusiveMaximum"])
+        if "exclusiveMaximum" in schema
+        else (("]", schema["maximum"]) if "maximum" in schema else None)
+    )
     if lo and hi:
         text = f"in {lo[0]}{_bound(lo[1])}, {_bound(hi[1])}{hi[0]}"
         text = f"an integer {text}" if schema.get("type") == "integer" else text
@@ -174,8 +194,12 @@ def _range(schema: Mapping[str, Any]) -> str:
 def _message(error: Any, prefix: str) -> str:
     while error.validator in ("anyOf", "oneOf") and (branch := _matching_branch(error)) is not None:
         error = branch
-    name, value, schema, rule = key_name(prefix, error.absolute_path), error.instance, error.schema, \
-        error.validator_value
+    name, value, schema, rule = (
+        key_name(prefix, error.absolute_path),
+        error.instance,
+        error.schema,
+        error.validator_value,
+    )
     got = f"got {type(value).__name__} {value!r}"
     if error.validator == "type":
         return f"{name} must be {_kind(schema)}, {got}"
@@ -196,8 +220,11 @@ def _message(error: Any, prefix: str) -> str:
     if error.validator == "finite":
         return f"{name} must be finite, got {value!r}"
     if error.validator == "minItems":
-        return f"{name} must be a non-empty list, got []" if rule == 1 else \
-            f"{name} must have at least {rule} items, got {len(value)}"
+        return (
+            f"{name} must be a non-empty list, got []"
+            if rule == 1
+            else f"{name} must have at least {rule} items, got {len(value)}"
+        )
     if error.validator == "maxItems":
         return f"{name} must have at most {rule} items, got {len(value)}"
     if error.validator == "uniqueItems":

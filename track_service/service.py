@@ -97,25 +97,28 @@ class _Run:
             f"expected {self.last_step + 1} (or {self.last_step} again)"
         )
 
-    def reply(self, step: int, time_ns: int, end_ns: int, seq: int, displacement: np.ndarray,
-              velocity: np.ndarray) -> tuple[bytearray, np.ndarray]:
+    def reply(
+        self, step: int, time_ns: int, end_ns: int, seq: int, displacement: np.ndarray, velocity: np.ndarray
+    ) -> tuple[bytearray, np.ndarray]:
         """(the reply, the irregularity under the wheelsets) of an in-order request (hold
         `lock`); raises if the model fails. A model that evaluates into a buffer (TrackModel)
         writes straight into the reply: no ContactResult is made (docs/protocol.md)."""
         time_s, end_s = p.ns_to_s(time_ns), p.ns_to_s(end_ns)
         evaluate_into = getattr(self.model, "evaluate_into", None)
         if evaluate_into is not None:
-            evaluate_into(time_s, end_s, displacement, velocity, self.reply_encoder.body,
-                          self.in_contact)
-            return (self.reply_encoder.seal(step, time_ns, end_ns, seq),
-                    self.reply_encoder.body[_IRREGULARITY].reshape(_IRREGULARITY_SHAPE))
+            evaluate_into(time_s, end_s, displacement, velocity, self.reply_encoder.body, self.in_contact)
+            return (
+                self.reply_encoder.seal(step, time_ns, end_ns, seq),
+                self.reply_encoder.body[_IRREGULARITY].reshape(_IRREGULARITY_SHAPE),
+            )
         result = self.model.evaluate(step, time_s, end_s, displacement, velocity)
         if result.step != step:
             raise ValueError(f"model answered step {result.step} for step {step}")
         return self.reply_encoder.encode(result, time_ns, end_ns, seq), result.irregularity_m
 
-    def answered(self, payload: bytearray, step: int, time_ns: int, end_ns: int,
-                 irregularity_m: np.ndarray) -> None:
+    def answered(
+        self, payload: bytearray, step: int, time_ns: int, end_ns: int, irregularity_m: np.ndarray
+    ) -> None:
         """Send the reply of a step (hold `lock`): note the step, publish the irregularity to
         whoever watches, prepare the next step's track."""
         self.reply_pub.put(payload)
@@ -180,7 +183,8 @@ class TrackService:
             for run in self.patterns:
                 key = keys.contact_request_key(run)
                 self._declared.append(
-                    BusyServer(session, key, self._on_contact_request, busy_wait_s) if busy_wait_s > 0
+                    BusyServer(session, key, self._on_contact_request, busy_wait_s)
+                    if busy_wait_s > 0
                     else session.declare_subscriber(key, on_delivering_thread(self._on_contact_request))
                 )
                 self._declared.append(

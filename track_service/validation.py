@@ -36,9 +36,7 @@ def table(value: Any, path: str, allowed: Iterable[str], required: Iterable[str]
         if not isinstance(key, str):
             raise ValueError(f"{path or 'configuration'} has a non-string key {key!r}")
         if key not in allowed:
-            raise ValueError(
-                f"{join(path, key)} is not a known key (known: {', '.join(sorted(allowed))})"
-            )
+            raise ValueError(f"{join(path, key)} is not a known key (known: {', '.join(sorted(allowed))})")
     for key in required:
         if key not in value:
             raise ValueError(f"{join(path, key)} is required")

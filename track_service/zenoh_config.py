@@ -28,8 +28,10 @@ class ZenohConfigError(ValueError):
 
 
 _RUST_SOURCE = re.compile(r"\s+at /\S+\.rs:\d+\.?\s*$")
-_JSON5_ERR = re.compile(r'Json5Err\(Message \{ msg: "(?P<msg>.*)", location: '
-                        r"(?:Some\(Location \{ line: (?P<line>\d+), column: (?P<col>\d+) \}\)|None) \}\)")
+_JSON5_ERR = re.compile(
+    r'Json5Err\(Message \{ msg: "(?P<msg>.*)", location: '
+    r"(?:Some\(Location \{ line: (?P<line>\d+), column: (?P<col>\d+) \}\)|None) \}\)"
+)
 _PEST_POSITION = re.compile(r"^\s*-->\s*(?P<line>\d+):(?P<col>\d+)", re.MULTILINE)
 _PEST_REASON = re.compile(r"^\s*=\s*(?P<reason>.+)$", re.MULTILINE)
 
@@ -90,8 +92,7 @@ def build_config(
         # only reach the router, never see each other's declarations (measured in network
         # namespaces). A client works against a router and against a listening peer alike.
         only_connects = bool(connect) and not listen and _unset(config, "listen/endpoints")
-        _insert(config, "mode", "client" if only_connects and not default_listen else "peer",
-                "mode")
+        _insert(config, "mode", "client" if only_connects and not default_listen else "peer", "mode")
     if _unset(config, "scouting/multicast/enabled"):
         _insert(config, "scouting/multicast/enabled", False, "scouting")
     if config_file is None:  # a config file's transport is left as it says (or Zenoh's default)

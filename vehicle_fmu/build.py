@@ -27,8 +27,6 @@ PACKAGE_DIR = Path(__file__).parent
 _HASHED = ("variables.py", "codegen.py", "build.py")
 
 
-
-
 def cache_dir() -> Path:
     """RAILCOSIM_CACHE if set, else the XDG cache directory (~/.cache/railcosim)."""
     if os.environ.get("RAILCOSIM_CACHE"):
@@ -69,7 +67,8 @@ def _stage(unzip_dir: Path, fmi_version: int, token: str) -> None:
     docs = unzip_dir / "documentation"
     docs.mkdir()
     (docs / "index.html").write_text(
-        "<html><body><h1>railcosim vehicle FMU</h1><p>" + codegen.DESCRIPTION
+        "<html><body><h1>railcosim vehicle FMU</h1><p>"
+        + codegen.DESCRIPTION
         + "</p><p>See docs/vehicle_fmu.md in the railcosim repository.</p></body></html>\n"
     )
 
@@ -107,7 +106,7 @@ def first_error(log: str, sources: Path) -> str:
     for i, line in enumerate(lines):
         if line.startswith("CMake Error"):
             body = []
-            for following in lines[i + 1:]:
+            for following in lines[i + 1 :]:
                 if following and not following.startswith(" "):
                     break
                 body.append(following.strip())
@@ -119,8 +118,9 @@ def first_error(log: str, sources: Path) -> str:
 
 
 def _run(command: list[str], log: TextIO, echo: bool) -> int:
-    with subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                          errors="replace") as proc:
+    with subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, errors="replace"
+    ) as proc:
         assert proc.stdout is not None
         for line in proc.stdout:
             log.write(line)
@@ -138,8 +138,10 @@ def _compile(unzip_dir: Path, build_dir: Path, log_path: Path, echo: bool) -> No
     cmake = find_cmake()
     create_cmake_settings(unzip_dir, build_dir, all_warnings=True, cmake_options=dict(CMAKE_OPTIONS))
     project = (Path(fmpy.__file__).parent / "c-code").as_posix()
-    steps = (["-S", project, "-B", build_dir.as_posix()],
-             ["--build", build_dir.as_posix(), "--target", "install", "--config", "Release"])
+    steps = (
+        ["-S", project, "-B", build_dir.as_posix()],
+        ["--build", build_dir.as_posix(), "--target", "install", "--config", "Release"],
+    )
     status = 0
     with open(log_path, "w") as log:
         for args in steps:
@@ -194,8 +196,9 @@ def _copy(fmu: Path, out: Path) -> None:
         raise FMUBuildError(f"cannot write {out}: {exc.strerror or exc}") from None
 
 
-def build_fmu(fmi_version: int = 3, out: Path | str | None = None, force: bool = False,
-              quiet: bool = True) -> Path:
+def build_fmu(
+    fmi_version: int = 3, out: Path | str | None = None, force: bool = False, quiet: bool = True
+) -> Path:
     """Build (or reuse) the vehicle FMU and return its path: out if given (a directory gets the
     FMU's file name), else the cached build. Every failure is an FMUBuildError of one line."""
     if fmi_version not in (2, 3):

@@ -109,8 +109,9 @@ def generalized_eigh(K: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return eigenvalues, np.linalg.solve(L.T, y)
 
 
-def modal_analysis(M: np.ndarray, C: np.ndarray, K: np.ndarray,
-                   wavelengths_m: Sequence[float] = DEFAULT_WAVELENGTHS_M) -> ModalResult:
+def modal_analysis(
+    M: np.ndarray, C: np.ndarray, K: np.ndarray, wavelengths_m: Sequence[float] = DEFAULT_WAVELENGTHS_M
+) -> ModalResult:
     omega2, phi = generalized_eigh(K, M)  # phi is mass-normalised
     omega_max = math.sqrt(max(omega2.max(), 0.0))
     rigid = omega2 < (1e-6 * omega_max) ** 2
@@ -135,18 +136,29 @@ def modal_analysis(M: np.ndarray, C: np.ndarray, K: np.ndarray,
         wd = w * math.sqrt(1.0 - zeta * zeta) if zeta < 1.0 else 0.0
         r_d, r_v = amplification(zeta) if zeta < 1.0 else (float("nan"), 1.0 / (2.0 * zeta))
         r_d3, r_v3 = amplification(round(zeta, 3)) if zeta < 1.0 else (float("nan"), r_v)
-        modes.append(Mode(
-            n=n, omega_n=w, omega_d=wd, f_n=w / (2 * math.pi), f_d=wd / (2 * math.pi),
-            T_n=2 * math.pi / w, T_d=2 * math.pi / wd if wd > 0 else float("inf"),
-            zeta=zeta, multiplicity=len(group),
-            dominant_dofs=dominant_dofs(phi[:, group], mass_diag),
-            R_D=r_d, R_V=r_v, R_D_rounded_zeta=r_d3, R_V_rounded_zeta=r_v3,
-            critical_speed_kmh={
-                _wavelength_key(l): wd * l / (2 * math.pi) * MS_TO_KMH for l in wavelengths_m
-            },
-            displacement_peak=zeta < ZETA_PEAK_LIMIT,
-            shape=phi[:, group],
-        ))
+        modes.append(
+            Mode(
+                n=n,
+                omega_n=w,
+                omega_d=wd,
+                f_n=w / (2 * math.pi),
+                f_d=wd / (2 * math.pi),
+                T_n=2 * math.pi / w,
+                T_d=2 * math.pi / wd if wd > 0 else float("inf"),
+                zeta=zeta,
+                multiplicity=len(group),
+                dominant_dofs=dominant_dofs(phi[:, group], mass_diag),
+                R_D=r_d,
+                R_V=r_v,
+                R_D_rounded_zeta=r_d3,
+                R_V_rounded_zeta=r_v3,
+                critical_speed_kmh={
+                    _wavelength_key(l): wd * l / (2 * math.pi) * MS_TO_KMH for l in wavelengths_m
+                },
+                displacement_peak=zeta < ZETA_PEAK_LIMIT,
+                shape=phi[:, group],
+            )
+        )
     return ModalResult(
         rigid_body_modes=int(rigid.sum()),
         rigid_body_dofs=dominant_dofs(phi[:, rigid], mass_diag) if rigid.any() else [],
@@ -171,8 +183,9 @@ def mac(a: np.ndarray, b: np.ndarray, M: np.ndarray) -> float:
     return float(np.linalg.norm(cross) ** 2 / (np.linalg.norm(a.T @ M @ a) * np.linalg.norm(b.T @ M @ b)))
 
 
-def fmu_matrices(parameters: dict[str, float] | None = None,
-                 fmu_path: str | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fmu_matrices(
+    parameters: dict[str, float] | None = None, fmu_path: str | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """M, C, K as the FMI 3 vehicle FMU assembles them, after setting `parameters`."""
     from vehicle_fmu.runtime import VehicleFMU
 

@@ -76,26 +76,30 @@ def fmi_version_of(path: str | Path) -> str:
     if path.stat().st_size == 0:
         raise VehicleFMUError(f"{path} is an empty file, not an FMU: {_EXPORT_AGAIN}")
     if not zipfile.is_zipfile(path):
-        raise VehicleFMUError(f"{path} is not an FMU: it is not a zip archive (or a truncated one); "
-                              f"{_EXPORT_AGAIN}")
+        raise VehicleFMUError(
+            f"{path} is not an FMU: it is not a zip archive (or a truncated one); {_EXPORT_AGAIN}"
+        )
     try:
         with zipfile.ZipFile(path) as zf:
             if "modelDescription.xml" not in zf.namelist():
                 raise VehicleFMUError(
                     f"{path} is not an FMU: its zip has no modelDescription.xml at the top level "
-                    "(zip the FMU folder's contents, not the folder)")
+                    "(zip the FMU folder's contents, not the folder)"
+                )
             xml = zf.read("modelDescription.xml")
     except _CORRUPT as exc:
         raise VehicleFMUError(f"{path} is a corrupt zip archive ({exc}): {_EXPORT_AGAIN}") from None
     try:
         root = etree.fromstring(xml, base_url="modelDescription.xml")
     except etree.XMLSyntaxError as exc:
-        raise VehicleFMUError(f"{path}: its modelDescription.xml is not well-formed XML ({exc}): "
-                              "fix it or export the FMU again") from None
+        raise VehicleFMUError(
+            f"{path}: its modelDescription.xml is not well-formed XML ({exc}): fix it or export the FMU again"
+        ) from None
     version = root.get("fmiVersion")
     if not version:
-        raise VehicleFMUError(f"{path}: its modelDescription.xml has no fmiVersion: fix it or "
-                              "export the FMU again")
+        raise VehicleFMUError(
+            f"{path}: its modelDescription.xml has no fmiVersion: fix it or export the FMU again"
+        )
     return version
 
 
@@ -107,9 +111,11 @@ def read_description(path: str | Path) -> ModelDescription:
         return read_model_description(str(path))
     except ValidationError as exc:
         more = f" ({len(exc.problems)} problems in all)" if len(exc.problems) > 1 else ""
-        raise VehicleFMUError(f"{path}: its modelDescription.xml is not a valid FMI model "
-                              f"description: {exc.problems[0].rstrip('.')}{more}; fix it or export "
-                              "the FMU again") from None
+        raise VehicleFMUError(
+            f"{path}: its modelDescription.xml is not a valid FMI model "
+            f"description: {exc.problems[0].rstrip('.')}{more}; fix it or export "
+            "the FMU again"
+        ) from None
     except _CORRUPT as exc:
         raise VehicleFMUError(f"{path} is a corrupt zip archive ({exc}): {_EXPORT_AGAIN}") from None
     except Exception as exc:  # FMPy's own checks (e.g. an unsupported FMI version)
@@ -129,8 +135,12 @@ class VehicleFMU:
     then per step ``fmu.set_inputs(x); fmu.do_step(t, h); y = fmu.outputs()``.
     """
 
-    def __init__(self, fmu_path: str | Path | None = None, fmi_version: int | None = None,
-                 instance_name: str = "vehicle") -> None:
+    def __init__(
+        self,
+        fmu_path: str | Path | None = None,
+        fmi_version: int | None = None,
+        instance_name: str = "vehicle",
+    ) -> None:
         if fmu_path is None:
             from vehicle_fmu.build import build_fmu
 
@@ -145,8 +155,9 @@ class VehicleFMU:
         if fmi_version is not None and fmi_version != self.fmi_version:
             raise ValueError(f"{self.path} is an FMI {md.fmiVersion} FMU, not FMI {fmi_version}")
         if md.coSimulation is None:
-            raise VehicleFMUError(f"{self.path} does not support co-simulation: export it as a "
-                                  "co-simulation FMU")
+            raise VehicleFMUError(
+                f"{self.path} does not support co-simulation: export it as a co-simulation FMU"
+            )
         self.vr = {var.name: var.valueReference for var in md.modelVariables}
         self._unzip_dir = Path(tempfile.mkdtemp(prefix="railcosim-"))
         try:
@@ -165,12 +176,13 @@ class VehicleFMU:
         try:
             extract(str(self.path), str(self._unzip_dir))
         except _CORRUPT as exc:
-            raise VehicleFMUError(f"{self.path} is a corrupt zip archive ({exc}): "
-                                  f"{_EXPORT_AGAIN}") from None
+            raise VehicleFMUError(f"{self.path} is a corrupt zip archive ({exc}): {_EXPORT_AGAIN}") from None
         self._ensure_binary(md)
         kwargs: dict[str, Any] = dict(
-            guid=md.guid, unzipDirectory=str(self._unzip_dir),
-            modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name,
+            guid=md.guid,
+            unzipDirectory=str(self._unzip_dir),
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName=instance_name,
         )
         cwd = os.getcwd()
         try:  # FMPy changes into the binary's folder to load it, and stays there if that fails
@@ -192,8 +204,10 @@ class VehicleFMU:
         except Exception:
             fmu.freeLibrary()
             said = f"it logged: {self.log[-1]}" if self.log else "it logged nothing"
-            raise VehicleFMUError(f"{self.path}: the FMU refused to be instantiated ({said}); "
-                                  "export the FMU again or ask its author") from None
+            raise VehicleFMUError(
+                f"{self.path}: the FMU refused to be instantiated ({said}); "
+                "export the FMU again or ask its author"
+            ) from None
         self._fmu = fmu
         self._prepare_raw_calls()
 
@@ -224,8 +238,10 @@ class VehicleFMU:
         if (binaries / (md.coSimulation.modelIdentifier + fmpy.sharedLibraryExtension)).is_file():
             return
         if not md.buildConfigurations:
-            raise VehicleFMUError(f"{self.path} has no binary for {where} and no C sources to build "
-                                  f"one: export it with a binary for {where} or as a source FMU")
+            raise VehicleFMUError(
+                f"{self.path} has no binary for {where} and no C sources to build "
+                f"one: export it with a binary for {where} or as a source FMU"
+            )
         digest = hashlib.sha256(self.path.read_bytes()).hexdigest()
         cached = cache_dir() / "fmu-binaries" / digest[:16] / where
         if cached.is_dir():
@@ -253,16 +269,20 @@ class VehicleFMU:
         with tempfile.TemporaryDirectory(prefix="railcosim-build-") as build:
             try:
                 cmake = find_cmake()
-                create_cmake_settings(self._unzip_dir, build, cmake_options={
-                    "CMAKE_C_STANDARD_LIBRARIES:STRING": "-lm"})  # as build.py: libm linked
-                for args in (["-S", str(project), "-B", build],
-                             ["--build", build, "--target", "install", "--config", "Release"]):
+                create_cmake_settings(
+                    self._unzip_dir, build, cmake_options={"CMAKE_C_STANDARD_LIBRARIES:STRING": "-lm"}
+                )  # as build.py: libm linked
+                for args in (
+                    ["-S", str(project), "-B", build],
+                    ["--build", build, "--target", "install", "--config", "Release"],
+                ):
                     subprocess.run([cmake, *args], capture_output=True, text=True, check=True)
             except subprocess.CalledProcessError as exc:
                 # named from the FMU's top (sources/model.c:12:5), not the extracted copy
                 error = first_error(exc.stdout + exc.stderr, self._unzip_dir)
-                raise VehicleFMUError(f"{failed}: {error}; fix the sources or export the FMU "
-                                      f"with a binary for {where}") from None
+                raise VehicleFMUError(
+                    f"{failed}: {error}; fix the sources or export the FMU with a binary for {where}"
+                ) from None
             except FMUBuildError as exc:  # no cmake
                 raise VehicleFMUError(f"{failed}: {exc}") from None
             except Exception as exc:  # FMPy's reading of the build description, cmake not runnable
@@ -305,8 +325,7 @@ class VehicleFMU:
                 f.argtypes, f.restype = [c_p, p_vr, c_size, p_double, c_size], ctypes.c_int
             self._step_raw = dll.fmi3DoStep
             p_bool = ctypes.POINTER(c_bool)
-            self._step_raw.argtypes = [c_p, c_double, c_double, c_bool, p_bool, p_bool, p_bool,
-                                       p_double]
+            self._step_raw.argtypes = [c_p, c_double, c_double, c_bool, p_bool, p_bool, p_bool, p_double]
         else:
             self._set_raw, self._get_raw = dll.fmi2SetReal, dll.fmi2GetReal
             for f in (self._set_raw, self._get_raw):
@@ -318,8 +337,7 @@ class VehicleFMU:
         self._instance = self._fmu.component
         vr_type = ctypes.c_uint32
         self._in_vrs = (vr_type * v.N_INPUTS)(*range(v.VR_INPUT_BASE, v.VR_INPUT_BASE + v.N_INPUTS))
-        self._out_vrs = (vr_type * v.N_OUTPUTS)(
-            *range(v.VR_OUTPUT_BASE, v.VR_OUTPUT_BASE + v.N_OUTPUTS))
+        self._out_vrs = (vr_type * v.N_OUTPUTS)(*range(v.VR_OUTPUT_BASE, v.VR_OUTPUT_BASE + v.N_OUTPUTS))
         self._inputs = np.zeros(v.N_INPUTS)
         self._outputs = np.zeros(v.N_OUTPUTS)
         self._in_ptr = self._inputs.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
@@ -331,13 +349,21 @@ class VehicleFMU:
     def raw_calls(self) -> RawCalls:
         """What compiled code needs to make the per-step calls itself (orchestrator/native_step.py):
         the same entry points, instance and buffers `set_inputs`, `do_step` and `outputs` use."""
+
         def address(f: Any) -> int:
             return int(ctypes.cast(f, ctypes.c_void_p).value or 0)
 
-        return RawCalls(self.fmi_version, int(self._instance or 0), address(self._set_raw),
-                        address(self._get_raw), address(self._step_raw),
-                        ctypes.addressof(self._in_vrs), ctypes.addressof(self._out_vrs),
-                        self._inputs, self._outputs)
+        return RawCalls(
+            self.fmi_version,
+            int(self._instance or 0),
+            address(self._set_raw),
+            address(self._get_raw),
+            address(self._step_raw),
+            ctypes.addressof(self._in_vrs),
+            ctypes.addressof(self._out_vrs),
+            self._inputs,
+            self._outputs,
+        )
 
     @property
     def inputs(self) -> np.ndarray:
@@ -348,8 +374,7 @@ class VehicleFMU:
         if values is not None:
             self._inputs[:] = values
         if self.fmi_version == 3:
-            status = self._set_raw(self._instance, self._in_vrs, v.N_INPUTS, self._in_ptr,
-                                   v.N_INPUTS)
+            status = self._set_raw(self._instance, self._in_vrs, v.N_INPUTS, self._in_ptr, v.N_INPUTS)
         else:
             status = self._set_raw(self._instance, self._in_vrs, v.N_INPUTS, self._in_ptr)
         self.check_status(status, SETTING_INPUTS)
@@ -359,8 +384,7 @@ class VehicleFMU:
 
         The array is reused by the next call: copy it to keep it."""
         if self.fmi_version == 3:
-            status = self._get_raw(self._instance, self._out_vrs, v.N_OUTPUTS, self._out_ptr,
-                                   v.N_OUTPUTS)
+            status = self._get_raw(self._instance, self._out_vrs, v.N_OUTPUTS, self._out_ptr, v.N_OUTPUTS)
         else:
             status = self._get_raw(self._instance, self._out_vrs, v.N_OUTPUTS, self._out_ptr)
         self.check_status(status, READING_OUTPUTS)
@@ -369,8 +393,7 @@ class VehicleFMU:
     def do_step(self, time_s: float, step_s: float) -> None:
         if self.fmi_version == 3:
             b = ctypes.byref(self._bool)
-            status = self._step_raw(self._instance, time_s, step_s, True, b, b, b,
-                                    ctypes.byref(self._last))
+            status = self._step_raw(self._instance, time_s, step_s, True, b, b, b, ctypes.byref(self._last))
         else:
             status = self._step_raw(self._instance, time_s, step_s, True)
         self.check_status(status, do_step_call(time_s))
@@ -450,4 +473,3 @@ class VehicleFMU:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-

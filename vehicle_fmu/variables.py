@@ -41,6 +41,7 @@ def wheelset_dof_slice(wheelset: int) -> slice:
     first = WHEELSET_DOF_INDEX[wheelset]
     return slice(first, first + len(WHEELSET_DOFS))
 
+
 Kind = Literal["positive", "nonnegative", "finite", "gravity"]
 
 
@@ -71,22 +72,47 @@ PHYSICAL_PARAMETERS: tuple[Parameter, ...] = (
     _p("wheelset.m", 1500.0, "kg", "positive", "wheelset mass (each of four)"),
     _p("wheelset.Ixx", 989.0, "kg.m2", "positive", "wheelset roll inertia"),
     _p("wheelset.Izz", 989.0, "kg.m2", "positive", "wheelset yaw inertia"),
-    _p("primary.k", 1637275.0, "N/m", "nonnegative",
-       "primary vertical spring, two per wheelset at y = +-lateral_distance/2"),
+    _p(
+        "primary.k",
+        1637275.0,
+        "N/m",
+        "nonnegative",
+        "primary vertical spring, two per wheelset at y = +-lateral_distance/2",
+    ),
     _p("primary.c", 32745.5, "N.s/m", "nonnegative", "primary vertical damper, beside each spring"),
-    _p("secondary.k", 875655.0, "N/m", "nonnegative",
-       "secondary vertical spring, two per bogie at y = +-lateral_distance/2"),
+    _p(
+        "secondary.k",
+        875655.0,
+        "N/m",
+        "nonnegative",
+        "secondary vertical spring, two per bogie at y = +-lateral_distance/2",
+    ),
     _p("secondary.c", 17513.1, "N.s/m", "nonnegative", "secondary vertical damper"),
-    _p("lateral_link.k", 100000.0, "N/m", "nonnegative",
-       "lateral link, one per wheelset (bogies have no lateral DOF: acts to ground)"),
+    _p(
+        "lateral_link.k",
+        100000.0,
+        "N/m",
+        "nonnegative",
+        "lateral link, one per wheelset (bogies have no lateral DOF: acts to ground)",
+    ),
     _p("lateral_link.c", 2000.0, "N.s/m", "nonnegative", "lateral link damper"),
-    _p("longitudinal_link.k", 100000.0, "N/m", "nonnegative",
-       "longitudinal link, two per wheelset at y = +-lateral_distance/2 (yaw restraint)"),
+    _p(
+        "longitudinal_link.k",
+        100000.0,
+        "N/m",
+        "nonnegative",
+        "longitudinal link, two per wheelset at y = +-lateral_distance/2 (yaw restraint)",
+    ),
     _p("longitudinal_link.c", 2000.0, "N.s/m", "nonnegative", "longitudinal link damper"),
     _p("geometry.bogie_distance", 15.0, "m", "positive", "distance between bogie centres"),
     _p("geometry.axle_distance", 2.6, "m", "positive", "wheelset spacing within a bogie"),
-    _p("geometry.lateral_distance", 2.5, "m", "positive",
-       "lateral distance between the left and right suspension elements"),
+    _p(
+        "geometry.lateral_distance",
+        2.5,
+        "m",
+        "positive",
+        "lateral distance between the left and right suspension elements",
+    ),
     _p("gravity", 9.81, "m/s2", "gravity", "gravitational acceleration, acting on every body"),
 )
 
@@ -130,14 +156,25 @@ def _wheelset_inputs() -> tuple[tuple[str, str, str], ...]:
         for force, funit in zip(FORCE_NAMES, FORCE_UNITS, strict=True):
             for dof in WHEELSET_DOFS:
                 kind = "velocity" if rate else "displacement"
-                items.append((f"d{force}_d{dof}{rate}", f"{funit}{per}/{DOF_UNITS[dof]}",
-                              f"Jacobian of {force} with respect to the wheelset {dof} {kind}"))
+                items.append(
+                    (
+                        f"d{force}_d{dof}{rate}",
+                        f"{funit}{per}/{DOF_UNITS[dof]}",
+                        f"Jacobian of {force} with respect to the wheelset {dof} {kind}",
+                    )
+                )
     for dof in WHEELSET_DOFS:
-        items.append((f"rail_{dof}", DOF_UNITS[dof],
-                      f"rail offset for the wheelset {dof} DOF at the end of the step"))
+        items.append(
+            (f"rail_{dof}", DOF_UNITS[dof], f"rail offset for the wheelset {dof} DOF at the end of the step")
+        )
     for dof in WHEELSET_DOFS:
-        items.append((f"rail_{dof}_rate", f"{DOF_UNITS[dof]}/s",
-                      f"rate of the rail offset for the wheelset {dof} DOF at the end of the step"))
+        items.append(
+            (
+                f"rail_{dof}_rate",
+                f"{DOF_UNITS[dof]}/s",
+                f"rate of the rail offset for the wheelset {dof} DOF at the end of the step",
+            )
+        )
     return tuple(items)
 
 
@@ -151,9 +188,7 @@ INPUT_NAMES: tuple[str, ...] = tuple(
 N_INPUTS = len(INPUT_NAMES)
 
 OUTPUT_NAMES: tuple[str, ...] = (
-    DOF_NAMES
-    + tuple(f"{d}_rate" for d in DOF_NAMES)
-    + tuple(f"{d}_accel" for d in DOF_NAMES)
+    DOF_NAMES + tuple(f"{d}_rate" for d in DOF_NAMES) + tuple(f"{d}_accel" for d in DOF_NAMES)
 )
 N_OUTPUTS = len(OUTPUT_NAMES)
 

@@ -5,5 +5,12 @@ from orchestrator.recording.reader import read_json_metadata, read_recording
 from orchestrator.recording.recover import recover
 from orchestrator.recording.writer import Recorder, RecordingError, RecordingStats, json_metadata
 
-__all__ = ["Recorder", "RecordingError", "RecordingStats", "json_metadata", "read_json_metadata",
-           "read_recording", "recover"]
+__all__ = [
+    "Recorder",
+    "RecordingError",
+    "RecordingStats",
+    "json_metadata",
+    "read_json_metadata",
+    "read_recording",
+    "recover",
+]

@@ -126,10 +126,14 @@ class Layout:
     @property
     def dtype(self) -> np.dtype:
         """A numpy structured type of one message: field = leaf path."""
-        return np.dtype({"names": [leaf.path for leaf in self.leaves],
-                         "formats": [PRIMITIVES[leaf.kind][0] for leaf in self.leaves],
-                         "offsets": [leaf.offset for leaf in self.leaves],
-                         "itemsize": self.size})
+        return np.dtype(
+            {
+                "names": [leaf.path for leaf in self.leaves],
+                "formats": [PRIMITIVES[leaf.kind][0] for leaf in self.leaves],
+                "offsets": [leaf.offset for leaf in self.leaves],
+                "itemsize": self.size,
+            }
+        )
 
 
 def layout(struct: Struct) -> Layout:

@@ -24,9 +24,17 @@ from mcap.reader import make_reader
 from orchestrator.recording import cdr, topics
 from orchestrator.recording.writer import JSON_METADATA
 
-_FIXED_TYPES = {s.type_name: s for s in (topics.VEHICLE_BODY, topics.VEHICLE_WHEELSET,
-                                         topics.CONTACT, topics.TRACK, topics.INDICES,
-                                         topics.frame_transforms_struct())}
+_FIXED_TYPES = {
+    s.type_name: s
+    for s in (
+        topics.VEHICLE_BODY,
+        topics.VEHICLE_WHEELSET,
+        topics.CONTACT,
+        topics.TRACK,
+        topics.INDICES,
+        topics.frame_transforms_struct(),
+    )
+}
 
 
 class RecordingFormatError(Exception):
@@ -48,8 +56,9 @@ def _struct_of(schema_name: str, schema_text: str) -> cdr.Struct:
     return struct
 
 
-def read_recording(path: str | Path, topics_wanted: Iterable[str] | None = None
-                   ) -> dict[str, dict[str, np.ndarray]]:
+def read_recording(
+    path: str | Path, topics_wanted: Iterable[str] | None = None
+) -> dict[str, dict[str, np.ndarray]]:
     """Every CDR topic of the recording (or those named) → field path → one value per message,
     plus `log_time_ns`. /scene (a constant protobuf message) is not among them."""
     payloads: dict[str, list[bytes]] = defaultdict(list)

@@ -24,8 +24,10 @@ def recover(path_part: Path, out: Path) -> int:
     recovered = 0
     context = foxglove.Context()
     options = MCAPWriteOptions(compression=COMPRESSION, compression_threads=0, profile="")
-    with open(path_part, "rb") as src, foxglove.open_mcap(out, allow_overwrite=True, context=context,
-                                                          writer_options=options) as writer:
+    with (
+        open(path_part, "rb") as src,
+        foxglove.open_mcap(out, allow_overwrite=True, context=context, writer_options=options) as writer,
+    ):
 
         def take(record: Any) -> None:
             nonlocal recovered
@@ -37,7 +39,8 @@ def recover(path_part: Path, out: Path) -> int:
                 copy = copies.get(record.channel_id)
                 if copy is None:
                     copy = copies[record.channel_id] = _copy_channel(
-                        channels[record.channel_id], schemas, context)
+                        channels[record.channel_id], schemas, context
+                    )
                 copy.log(record.data, log_time=record.log_time)
                 recovered += 1
             elif isinstance(record, Metadata):
@@ -60,11 +63,16 @@ def recover(path_part: Path, out: Path) -> int:
     return recovered
 
 
-def _copy_channel(channel: Channel, schemas: dict[int, Schema],
-                  context: foxglove.Context) -> foxglove.Channel:
+def _copy_channel(
+    channel: Channel, schemas: dict[int, Schema], context: foxglove.Context
+) -> foxglove.Channel:
     schema = schemas.get(channel.schema_id)
     return foxglove.Channel(
-        channel.topic, message_encoding=channel.message_encoding, context=context,
+        channel.topic,
+        message_encoding=channel.message_encoding,
+        context=context,
         metadata=dict(channel.metadata),
-        schema=None if schema is None else foxglove.Schema(name=schema.name, encoding=schema.encoding,
-                                                           data=schema.data))
+        schema=None
+        if schema is None
+        else foxglove.Schema(name=schema.name, encoding=schema.encoding, data=schema.data),
+    )

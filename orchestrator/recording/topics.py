@@ -39,12 +39,12 @@ WHEEL_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("semi_axis_b", "semi_axis_b_m", "m"),
     ("saturation", "saturation", "-"),
 )
-GENERALIZED_FIELDS = (("force_z", "N"), ("force_y", "N"), ("moment_roll", "N.m"),
-                      ("moment_yaw", "N.m"))
+GENERALIZED_FIELDS = (("force_z", "N"), ("force_y", "N"), ("moment_roll", "N.m"), ("moment_yaw", "N.m"))
 DOF_UNITS = {"z": "m", "y": "m", "roll": "rad", "pitch": "rad", "yaw": "rad"}
 
 
 # -- the step's values -------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Columns:
@@ -72,69 +72,94 @@ class Columns:
 
 # -- message types -----------------------------------------------------------------------------
 
+
 def _dof_struct(type_name: str, dofs: Sequence[str]) -> Struct:
     names = [f"{d}{suffix}" for suffix in ("", "_rate", "_accel") for d in dofs]
-    units = {f"{d}{s}": DOF_UNITS[d] + p for s, p in (("", ""), ("_rate", "/s"), ("_accel", "/s^2"))
-             for d in dofs}
+    units = {
+        f"{d}{s}": DOF_UNITS[d] + p for s, p in (("", ""), ("_rate", "/s"), ("_accel", "/s^2")) for d in dofs
+    }
     return Struct(type_name, tuple((n, "float64") for n in names), units)
 
 
 VEHICLE_BODY = _dof_struct("railcosim/msg/VehicleBody", BODY_DOFS)
 VEHICLE_WHEELSET = _dof_struct("railcosim/msg/VehicleWheelset", WHEELSET_DOFS)
-WHEEL = Struct("railcosim/msg/WheelContact",
-               (*((f, "float64") for f, _, _ in WHEEL_FIELDS), ("in_contact", "bool")),
-               {f: unit for f, _, unit in WHEEL_FIELDS})
-GENERALIZED = Struct("railcosim/msg/GeneralizedForce",
-                     tuple((f, "float64") for f, _ in GENERALIZED_FIELDS), dict(GENERALIZED_FIELDS))
-CONTACT = Struct("railcosim/msg/Contact", (("left", WHEEL), ("right", WHEEL),
-                                           ("generalized", GENERALIZED)))
-IRREGULARITY = Struct("railcosim/msg/WheelIrregularity",
-                      (("vertical", "float64"), ("lateral", "float64")),
-                      {"vertical": "m", "lateral": "m"})
+WHEEL = Struct(
+    "railcosim/msg/WheelContact",
+    (*((f, "float64") for f, _, _ in WHEEL_FIELDS), ("in_contact", "bool")),
+    {f: unit for f, _, unit in WHEEL_FIELDS},
+)
+GENERALIZED = Struct(
+    "railcosim/msg/GeneralizedForce",
+    tuple((f, "float64") for f, _ in GENERALIZED_FIELDS),
+    dict(GENERALIZED_FIELDS),
+)
+CONTACT = Struct("railcosim/msg/Contact", (("left", WHEEL), ("right", WHEEL), ("generalized", GENERALIZED)))
+IRREGULARITY = Struct(
+    "railcosim/msg/WheelIrregularity",
+    (("vertical", "float64"), ("lateral", "float64")),
+    {"vertical": "m", "lateral": "m"},
+)
 TRACK = Struct("railcosim/msg/TrackIrregularity", (("left", IRREGULARITY), ("right", IRREGULARITY)))
 
 _SPERLING = Struct("railcosim/msg/Sperling", tuple((c, "float64") for c in SPERLING_CHANNELS))
-_INDEX_WHEEL = Struct("railcosim/msg/WheelIndices",
-                      (("y_over_q", "float64"), ("delta_q_over_q", "float64")))
-_INDEX_WHEELSET = Struct("railcosim/msg/WheelsetIndices",
-                         (("left", _INDEX_WHEEL), ("right", _INDEX_WHEEL), ("sum_y", "float64"),
-                          ("sum_y_limit", "float64")), {"sum_y": "N", "sum_y_limit": "N"})
+_INDEX_WHEEL = Struct("railcosim/msg/WheelIndices", (("y_over_q", "float64"), ("delta_q_over_q", "float64")))
+_INDEX_WHEELSET = Struct(
+    "railcosim/msg/WheelsetIndices",
+    (("left", _INDEX_WHEEL), ("right", _INDEX_WHEEL), ("sum_y", "float64"), ("sum_y_limit", "float64")),
+    {"sum_y": "N", "sum_y_limit": "N"},
+)
 _LIMITS = Struct("railcosim/msg/IndexLimits", tuple((n, "float64") for n in LIMIT_NAMES))
-INDICES = Struct("railcosim/msg/Indices",
-                 (("distance", "float64"), ("sperling", _SPERLING),
-                  *((w, _INDEX_WHEELSET) for w in WHEELSETS), ("limits", _LIMITS)),
-                 {"distance": "m"})
+INDICES = Struct(
+    "railcosim/msg/Indices",
+    (
+        ("distance", "float64"),
+        ("sperling", _SPERLING),
+        *((w, _INDEX_WHEELSET) for w in WHEELSETS),
+        ("limits", _LIMITS),
+    ),
+    {"distance": "m"},
+)
 
 _TIME = Struct("builtin_interfaces/msg/Time", (("sec", "int32"), ("nanosec", "uint32")))
 _VECTOR3 = Struct("geometry_msgs/msg/Vector3", (("x", "float64"), ("y", "float64"), ("z", "float64")))
-_QUATERNION = Struct("geometry_msgs/msg/Quaternion",
-                     (("x", "float64"), ("y", "float64"), ("z", "float64"), ("w", "float64")))
+_QUATERNION = Struct(
+    "geometry_msgs/msg/Quaternion", (("x", "float64"), ("y", "float64"), ("z", "float64"), ("w", "float64"))
+)
 
 
 def _frame_transform(child: str) -> Struct:
     # Foxglove's FrameTransform as its ROS 2 message (foxglove_msgs/msg/FrameTransform); each
     # frame id is a constant of the channel, so each transform of the sequence has its own type
     # object, all of them the same schema type
-    return Struct("foxglove_msgs/msg/FrameTransform",
-                  (("timestamp", _TIME), ("parent_frame_id", ConstString(WORLD)),
-                   ("child_frame_id", ConstString(child)), ("translation", _VECTOR3),
-                   ("rotation", _QUATERNION)))
+    return Struct(
+        "foxglove_msgs/msg/FrameTransform",
+        (
+            ("timestamp", _TIME),
+            ("parent_frame_id", ConstString(WORLD)),
+            ("child_frame_id", ConstString(child)),
+            ("translation", _VECTOR3),
+            ("rotation", _QUATERNION),
+        ),
+    )
 
 
 def frame_transforms_struct() -> Struct:
-    return Struct("foxglove_msgs/msg/FrameTransforms",
-                  (("transforms", FixedSequence(tuple(map(_frame_transform, FRAME_NAMES)))),))
+    return Struct(
+        "foxglove_msgs/msg/FrameTransforms",
+        (("transforms", FixedSequence(tuple(map(_frame_transform, FRAME_NAMES)))),),
+    )
 
 
 def cosim_struct(keys: Sequence[str]) -> Struct:
-    return Struct("railcosim/msg/CosimStep",
-                  (("step", "int64"), ("time", "float64"), *((k, "float64") for k in keys)),
-                  {"time": "s", **{k: _unit_of(k) for k in keys}})
+    return Struct(
+        "railcosim/msg/CosimStep",
+        (("step", "int64"), ("time", "float64"), *((k, "float64") for k in keys)),
+        {"time": "s", **{k: _unit_of(k) for k in keys}},
+    )
 
 
 def _unit_of(key: str) -> str:
-    for suffix, unit in (("_us", "us"), ("_ns", "ns"), ("_ms", "ms"), ("_s", "s"), ("_m", "m"),
-                         ("_N", "N")):
+    for suffix, unit in (("_us", "us"), ("_ns", "ns"), ("_ms", "ms"), ("_s", "s"), ("_m", "m"), ("_N", "N")):
         if key.endswith(suffix):
             return unit
     return "-"
@@ -187,7 +212,7 @@ def _indices_source(cols: Columns, path: str) -> Source:
 def _tf_source(cols: Columns, path: str) -> Source:
     # transforms[i].timestamp.sec | transforms[i].translation.x | transforms[i].rotation.w
     head, part, component = path.split(".")
-    frame = int(head[head.index("[") + 1:-1])
+    frame = int(head[head.index("[") + 1 : -1])
     if part == "timestamp":
         return (component,)
     return ("f64", cols.frames + frame_value_index(part, component, frame))
@@ -206,24 +231,26 @@ class StepLayout:
     values into it. `encode(values, time_ns, steps)` makes the frames of B steps; message k of
     step b is `data[b * frame_size + starts[k]:][:sizes[k]]`."""
 
-    def __init__(self, cosim_keys: Sequence[str], wheelset_x_m: Sequence[float],
-                 max_steps: int) -> None:
+    def __init__(self, cosim_keys: Sequence[str], wheelset_x_m: Sequence[float], max_steps: int) -> None:
         keys = tuple(cosim_keys)
         self.columns = cols = Columns(len(keys))
         plan: list[tuple[Topic, object]] = []
         for body in BODIES:
-            plan.append((Topic(f"/vehicle/{body}", VEHICLE_BODY, {}),
-                         lambda p, b=body: _vehicle_source(b, cols, p)))
+            plan.append(
+                (Topic(f"/vehicle/{body}", VEHICLE_BODY, {}), lambda p, b=body: _vehicle_source(b, cols, p))
+            )
         for w, name in enumerate(WHEELSETS):
-            plan.append((Topic(f"/vehicle/{name}", VEHICLE_WHEELSET, {"x_m": repr(float(wheelset_x_m[w]))}),
-                         lambda p, b=name: _vehicle_source(b, cols, p)))
+            plan.append(
+                (
+                    Topic(f"/vehicle/{name}", VEHICLE_WHEELSET, {"x_m": repr(float(wheelset_x_m[w]))}),
+                    lambda p, b=name: _vehicle_source(b, cols, p),
+                )
+            )
         for w, name in enumerate(WHEELSETS):
-            plan.append((Topic(f"/contact/{name}", CONTACT, {}),
-                         lambda p, w=w: _contact_source(w, cols, p)))
+            plan.append((Topic(f"/contact/{name}", CONTACT, {}), lambda p, w=w: _contact_source(w, cols, p)))
         for w, name in enumerate(WHEELSETS):
             plan.append((Topic(f"/track/{name}", TRACK, {}), lambda p, w=w: _track_source(w, cols, p)))
-        plan.append((Topic("/cosim/step", cosim_struct(keys), {}),
-                     lambda p: _cosim_source(keys, cols, p)))
+        plan.append((Topic("/cosim/step", cosim_struct(keys), {}), lambda p: _cosim_source(keys, cols, p)))
         plan.append((Topic("/indices", INDICES, {}), lambda p: _indices_source(cols, p)))
         plan.append((Topic("/tf", frame_transforms_struct(), {}), lambda p: _tf_source(cols, p)))
 
@@ -258,7 +285,7 @@ class StepLayout:
 
     def encode(self, values: np.ndarray, time_ns: np.ndarray, steps: np.ndarray) -> bytes:
         """The message frames of B steps: `values` (B, columns.width), `time_ns` and `steps` (B,)."""
-        frames = self._frames[:len(values)]
+        frames = self._frames[: len(values)]
         where, cols = self._where, self._columns
         frames.view("<f8")[:, where["f64"]] = values[:, cols["f64"]]
         frames[:, where["bool"]] = values[:, cols["bool"]] != 0.0

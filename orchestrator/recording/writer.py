@@ -87,17 +87,24 @@ def _default_index_calculator(scenario: Mapping[str, Any]) -> IndexCalculator:
     dt = _scenario_get(scenario, "run.communication_step_s")
     speed_kmh = _scenario_get(scenario, "run.speed_kmh")
     if dt is None or speed_kmh is None:
-        raise ValueError("Recorder needs index_calculator=..., or a scenario with "
-                         "run.communication_step_s and run.speed_kmh to build one")
+        raise ValueError(
+            "Recorder needs index_calculator=..., or a scenario with "
+            "run.communication_step_s and run.speed_kmh to build one"
+        )
     return IndexCalculator(float(dt), float(speed_kmh) / 3.6)
 
 
 def _check_cosim(cosim: Mapping[str, Any]) -> tuple[str, ...]:
     for key, value in cosim.items():
-        if (key in ("step", "time") or not key.isidentifier()
-                or not isinstance(value, int | float | np.integer | np.floating)):
-            raise ValueError(f"/cosim/step field {key!r}={value!r}: expected a number under "
-                             "a name (an identifier) other than 'step' or 'time'")
+        if (
+            key in ("step", "time")
+            or not key.isidentifier()
+            or not isinstance(value, int | float | np.integer | np.floating)
+        ):
+            raise ValueError(
+                f"/cosim/step field {key!r}={value!r}: expected a number under "
+                "a name (an identifier) other than 'step' or 'time'"
+            )
     return tuple(cosim)
 
 
@@ -106,8 +113,9 @@ def contact_buffer(contact: ContactResult | ContactValues) -> np.ndarray:
     packed = contact.packed()
     if packed is not None:
         return packed
-    return np.concatenate([np.asarray(getattr(contact, name), dtype=np.float64).ravel()
-                           for name in ARRAY_FIELDS])
+    return np.concatenate(
+        [np.asarray(getattr(contact, name), dtype=np.float64).ravel() for name in ARRAY_FIELDS]
+    )
 
 
 @dataclass
@@ -167,25 +175,28 @@ class Recorder:
 
         # a chunk ends at each flush only, so a chunk holds whole steps: a killed run's file keeps
         # every step it flushed, with all its topics (a size limit would cut a step in two)
-        options = MCAPWriteOptions(compression=COMPRESSION, compression_threads=0, chunk_size=None,
-                                   profile="")
+        options = MCAPWriteOptions(
+            compression=COMPRESSION, compression_threads=0, chunk_size=None, profile=""
+        )
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = foxglove.open_mcap(self.part_path, allow_overwrite=True,
-                                              context=self._context, writer_options=options)
+            self._writer = foxglove.open_mcap(
+                self.part_path, allow_overwrite=True, context=self._context, writer_options=options
+            )
         except OSError as exc:
             if self._server is not None:
                 self._server.stop()
-            raise RecordingError(f"cannot write the recording {self.path}: "
-                                 f"{exc.strerror or exc}") from None
+            raise RecordingError(f"cannot write the recording {self.path}: {exc.strerror or exc}") from None
         self._writer.write_metadata("scenario", json_metadata(scenario))
         self._writer.write_metadata("modal", json_metadata(modal))
         self._writer.write_metadata("versions", {str(k): str(v) for k, v in versions.items()})
         track_length = _scenario_get(scenario, "run.track_length_m")
-        self._scene_bytes = scene_update(300.0 if track_length is None else float(track_length),
-                                         geometry).encode()
-        self._scene = foxglove.Channel(SCENE_TOPIC, schema=SceneUpdate.get_schema(),
-                                       message_encoding="protobuf", context=self._context)
+        self._scene_bytes = scene_update(
+            300.0 if track_length is None else float(track_length), geometry
+        ).encode()
+        self._scene = foxglove.Channel(
+            SCENE_TOPIC, schema=SceneUpdate.get_schema(), message_encoding="protobuf", context=self._context
+        )
 
         self._layout: StepLayout | None = None  # made at the first step: it needs the cosim keys
         self._channels: list[foxglove.Channel] = []
@@ -200,9 +211,16 @@ class Recorder:
 
     # -- per step --------------------------------------------------------------------------
 
-    def record_step(self, step: int, time_ns: int, vehicle_outputs: np.ndarray,
-                    contact: ContactResult | ContactValues, cosim: Mapping[str, float | int], *,
-                    track_position_m: float | None = None) -> None:
+    def record_step(
+        self,
+        step: int,
+        time_ns: int,
+        vehicle_outputs: np.ndarray,
+        contact: ContactResult | ContactValues,
+        cosim: Mapping[str, float | int],
+        *,
+        track_position_m: float | None = None,
+    ) -> None:
         """Record every topic for step `step` at simulation time `time_ns` (ns since the start).
 
         `track_position_m` is the car body centre's position along the track (x of the frames in
@@ -218,18 +236,20 @@ class Recorder:
         if self._layout is None:
             self._start(_check_cosim(cosim))
         elif cosim.keys() != self._cosim_keyset:
-            raise ValueError(f"/cosim/step keys changed: expected {sorted(self._cosim_keys)}, "
-                             f"got {sorted(cosim)}")
+            raise ValueError(
+                f"/cosim/step keys changed: expected {sorted(self._cosim_keys)}, got {sorted(cosim)}"
+            )
         cols = self._cols
         row = self._values[self._rows]
         row[:N_OUTPUTS] = outputs
-        row[cols.contact:cols.frames] = contact_buffer(contact)
+        row[cols.contact : cols.frames] = contact_buffer(contact)
         row[cols.time] = time_ns * 1e-9
-        row[cols.cosim:] = [cosim[k] for k in self._cosim_keys]
+        row[cols.cosim :] = [cosim[k] for k in self._cosim_keys]
         self._time_ns[self._rows] = time_ns
         self._step_index[self._rows] = step
-        self._position[self._rows] = (self.indices.speed_mps * time_ns * 1e-9 if track_position_m is None
-                                      else track_position_m)
+        self._position[self._rows] = (
+            self.indices.speed_mps * time_ns * 1e-9 if track_position_m is None else track_position_m
+        )
         self._rows += 1
         self._last_time_ns = time_ns
         self._steps += 1
@@ -247,21 +267,30 @@ class Recorder:
         self._layout = layout = StepLayout(keys, self._wheelset_x_m, self._batch_steps)
         self._cols: Columns = layout.columns
         self._values = np.zeros((self._batch_steps, self._cols.width))
-        self._values[:, self._cols.limits:self._cols.time] = self.indices.limits()
+        self._values[:, self._cols.limits : self._cols.time] = self.indices.limits()
         self._time_ns = np.zeros(self._batch_steps, np.int64)
         self._step_index = np.zeros(self._batch_steps, np.int64)
         self._position = np.zeros(self._batch_steps)
         for topic in layout.topics:
-            schema = foxglove.Schema(name=topic.struct.type_name, encoding="ros2msg",
-                                     data=cdr.schema_text(topic.struct).encode())
-            self._channels.append(foxglove.Channel(topic.topic, schema=schema, message_encoding="cdr",
-                                                   context=self._context, metadata=topic.metadata))
+            schema = foxglove.Schema(
+                name=topic.struct.type_name, encoding="ros2msg", data=cdr.schema_text(topic.struct).encode()
+            )
+            self._channels.append(
+                foxglove.Channel(
+                    topic.topic,
+                    schema=schema,
+                    message_encoding="cdr",
+                    context=self._context,
+                    metadata=topic.metadata,
+                )
+            )
         # Channel.base.log: the channel's logging method itself. Channel.log in front of it reads
         # the channel's encoding each call to see whether a dict needs JSON (a Python string made
         # from Rust every time): a quarter of the logging's CPU in a run, for bytes it never changes
-        self._spans = [(channel.base.log, start, size)
-                       for channel, start, size in zip(self._channels, layout.starts, layout.sizes,
-                                                       strict=True)]
+        self._spans = [
+            (channel.base.log, start, size)
+            for channel, start, size in zip(self._channels, layout.starts, layout.sizes, strict=True)
+        ]
         self._log_scene = self._scene.base.log
 
     def _encode(self) -> None:
@@ -270,16 +299,21 @@ class Recorder:
         if n == 0:
             return
         cols, values = self._cols, self._values[:n]
-        self._frames.values(values[:, :N_DOF], self._position[:n],
-                            values[:, cols.frames:cols.frames + N_FRAME_VALUES])
-        contact = values[:, cols.contact:cols.frames]
+        self._frames.values(
+            values[:, :N_DOF], self._position[:n], values[:, cols.frames : cols.frames + N_FRAME_VALUES]
+        )
+        contact = values[:, cols.contact : cols.frames]
 
         def field(name: str, shape: tuple[int, ...]) -> np.ndarray:
             return contact[:, FIELD_SLICES[name]].reshape(n, *shape)
 
-        self.indices.step_batch(values[:, :N_OUTPUTS], field("normal_force_N", (4, 2)),
-                                field("lateral_force_N", (4, 2)), field("generalized_force", (4, 4)),
-                                values[:, cols.indices:cols.limits])
+        self.indices.step_batch(
+            values[:, :N_OUTPUTS],
+            field("normal_force_N", (4, 2)),
+            field("lateral_force_N", (4, 2)),
+            field("generalized_force", (4, 4)),
+            values[:, cols.indices : cols.limits],
+        )
         assert self._layout is not None
         data = self._layout.encode(values, self._time_ns[:n], self._step_index[:n])
         self._pending.append((data, self._time_ns[:n].tolist(), 0))
@@ -290,7 +324,7 @@ class Recorder:
         base = k * self._layout.frame_size  # type: ignore[union-attr]
         log_time = times[k]
         for log, start, size in self._spans:
-            log(data[base + start:base + start + size], log_time, None)
+            log(data[base + start : base + start + size], log_time, None)
         self._messages += len(self._spans)
         if k + 1 == len(times):
             self._pending.popleft()
@@ -360,8 +394,8 @@ class Recorder:
     def __enter__(self) -> Recorder:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         # an aborted run still leaves a valid file, marked as such
         self.close(None if exc is None else {"status": "aborted", "error": repr(exc)})
-
