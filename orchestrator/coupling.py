@@ -21,7 +21,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -31,8 +31,12 @@ from track_service.result import FIELD_SLICES, ContactResult, ContactValues
 from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import VehicleFMU
 
-WS = slice(9, 25)  # wheelset DOFs in the 25-DOF order
-WS_RATE = slice(v.N_DOF + 9, v.N_DOF + 25)  # their velocities in the FMU outputs
+if TYPE_CHECKING:
+    from track_service.model import TrackModel
+
+WS = v.WHEELSET_DOF_SLICE  # wheelset DOFs in the 25-DOF order
+# their velocities in the FMU outputs
+WS_RATE = slice(v.N_DOF + WS.start, v.N_DOF + WS.stop)
 N_IN = v.INPUTS_PER_WHEELSET
 _FORCE = FIELD_SLICES["generalized_force"]  # in a contact buffer
 # the rail offset and rate, adjacent in a contact buffer (native_step.NativeStep checks it)
@@ -84,7 +88,7 @@ class ContactSource(Protocol):
 class InProcessContact:
     """A `TrackModel` called directly, with the client's signature (times in integer ns)."""
 
-    def __init__(self, model: object) -> None:
+    def __init__(self, model: TrackModel) -> None:
         self.model = model
         self.last_round_trip_s = float("nan")
         self._result: ContactResult | None = None
@@ -96,7 +100,7 @@ class InProcessContact:
         result = self.model.evaluate(
             step,
             ns_to_s(time_ns),
-            ns_to_s(end_time_ns),  # type: ignore[attr-defined]
+            ns_to_s(end_time_ns),
             displacement,
             velocity,
         )

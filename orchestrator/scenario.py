@@ -192,7 +192,9 @@ def _fmu_next_to(data: dict[str, Any], scenario_file: Path) -> None:
     scenario does), wherever railcosim runs; a `--set vehicle.fmu` stays relative to the working
     directory, as any path typed on the command line."""
     vehicle = data.get("vehicle")
-    fmu = vehicle.get("fmu") if isinstance(vehicle, dict) else None
+    if not isinstance(vehicle, dict):
+        return
+    fmu = vehicle.get("fmu")
     if isinstance(fmu, str) and fmu and not Path(fmu).is_absolute():
         vehicle["fmu"] = str(scenario_file.parent / fmu)
 

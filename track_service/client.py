@@ -129,7 +129,7 @@ class TrackClient:
         reply = replies[0]
         if reply.ok is not None:
             return self._decode_configure_reply(reply.ok.payload.to_bytes())
-        data = reply.err.payload.to_bytes()  # type: ignore[union-attr]
+        data = reply.err.payload.to_bytes()
         if data[:4] != p.MAGIC:  # Zenoh's own error, e.g. "Timeout"
             text = data.decode("utf-8", "replace")
             if "timeout" in text.lower():

@@ -53,7 +53,7 @@ ModelFactory = Callable[[Mapping[str, Any]], ContactModel]
 def default_model_factory(config: Mapping[str, Any]) -> ContactModel:
     from track_service.model import TrackModel  # lazy: physics is loaded only when configured
 
-    return TrackModel.from_config(config)  # type: ignore[no-any-return]
+    return TrackModel.from_config(config)
 
 
 @dataclass
@@ -361,6 +361,7 @@ class TrackService:
                 self._send_error(run_id, p.ErrorCode.NOT_CONFIGURED, msg, data)
                 return
             raise RuntimeError(f"request for step {h.step} decoded, but its reader refused it")
+        assert run is not None  # a request the reader took is of a configured run
         step, time_ns, end_ns, seq, displacement, velocity = request
         with run.lock:  # one request of a run at a time, in order
             reason = run.order_error(step, time_ns)
