@@ -395,18 +395,21 @@ def test_speed_zero_has_normal_contact_only() -> None:
     ("config", "message"),
     [
         ({}, "speed_mps is required"),
-        ({"speed_mps": -1.0}, "speed_mps must be >= 0"),
+        ({"speed_mps": -1.0}, "speed_mps must be >= 0 m/s, got -1.0"),
         ({"speed_mps": "fast"}, "speed_mps must be a number"),
-        ({"speed_mps": 10.0, "wheelset_x_m": [1, 2, 3]}, "wheelset_x_m must be a list of 4 numbers"),
+        ({"speed_mps": 10.0, "wheelset_x_m": [1, 2, 3]}, "wheelset_x_m must have at least 4 items, got 3"),
         ({"speed_mps": 10.0, "wheelset_x_m": [1, 2, 3, "x"]}, r"wheelset_x_m\[3\] must be a number"),
         ({"speed_mps": 10.0, "start_position_m": None}, "start_position_m must be a number"),
         ({"speed_mps": 10.0, "coupling": "newmark"}, "coupling is not a known key"),
         ({"speed_mps": 10.0, "contact": {"friction": 0.3}}, "contact.friction is not a known key"),
         (
             {"speed_mps": 10.0, "contact": {"friction_coefficient": -0.1}},
-            "contact.friction_coefficient must be >= 0",
+            r"contact.friction_coefficient must be in \[0, 1\], got -0.1",
         ),
-        ({"speed_mps": 10.0, "contact": {"poisson_ratio": 0.7}}, "contact.poisson_ratio must be <= 0.5"),
+        (
+            {"speed_mps": 10.0, "contact": {"poisson_ratio": 0.7}},
+            r"contact.poisson_ratio must be in \[0, 0.5\], got 0.7",
+        ),
         (
             {"speed_mps": 10.0, "contact": {"wheel_radius_m": "0.46"}},
             "contact.wheel_radius_m must be a number",

@@ -21,6 +21,7 @@ from track_service.irregularities import (
     hunting,
     spectral_density,
 )
+from track_service.model import TrackModel
 from track_service.parameters import ContactParameters
 
 X = np.linspace(-40.0, 160.0, 4001)
@@ -207,7 +208,10 @@ GOOD = {"amplitude_m": 0.01, "wavelength_m": 5}
         ({"gauge": 3}, "track.gauge must be a table or a list of tables"),
         ({"hunting": {"amplitude_m": 0.01, "conicity": 0}}, "track.hunting.conicity must be > 0"),
         ({"stochastic": {"spectrum": "fra"}}, f"{S}.track_class is required"),
-        ({"stochastic": {"spectrum": "fra", "track_class": 7}}, f"{S}.track_class must be <= 6"),
+        (
+            {"stochastic": {"spectrum": "fra", "track_class": 7}},
+            rf"{S}.track_class must be an integer in \[1, 6\], got 7",
+        ),
         ({"stochastic": {"spectrum": "german-low", "track_class": 3}}, f"{S}.track_class applies"),
         ({"stochastic": {"spectrum": "uk"}}, f"{S}.spectrum must be one of"),
         (
@@ -218,12 +222,17 @@ GOOD = {"amplitude_m": 0.01, "wavelength_m": 5}
             {"stochastic": {"spectrum": "german-high", "wavelength_min_m": 50, "wavelength_max_m": 20}},
             f"{S}.wavelength_max_m must be > 50",
         ),
+        (
+            {"stochastic": {"spectrum": "german-high", "wavelength_min_m": 8, "table_dx_m": 3}},
+            rf"{S}.table_dx_m must be <= 2 \(wavelength_min_m/4\), got 3",
+        ),
         ({"stochastic": {"spectrum": "german-high", "seed": 1.5}}, f"{S}.seed must be an integer"),
     ],
 )
 def test_bad_config_names_the_key(config: dict, message: str) -> None:
+    # the configure payload's check (TrackModel.from_config) is the one check of a track table
     with pytest.raises(ValueError, match=message):
-        from_config(config)
+        TrackModel.from_config({"speed_mps": 10.0, "track": config})
 
 
 def test_rail_geometry_layout() -> None:

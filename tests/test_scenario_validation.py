@@ -12,6 +12,7 @@ from orchestrator.scenario import ScenarioError, load_scenario, validate
 from orchestrator.sweep_file import SweepError, parse_sweep
 from track_service import schema
 from track_service.model import TrackModel
+from track_service.parameters import ContactParameters
 from track_service.validation import check_configure
 
 DOCUMENTS = ("scenario.schema.json", "sweep.schema.json", "configure.schema.json")
@@ -233,14 +234,125 @@ GOOD = {"speed_mps": 10.0}
             },
             "track.stochastic.components[0] must be one of 'vertical', 'lateral', 'cross_level', 'gauge'",
         ),
+        # every limit the service enforces on a (possibly hostile) payload, through from_config alone
+        ([1], "the document must be a table, got list [1]"),
+        ({"speed_mps": float("nan")}, "speed_mps must be a number, got float nan"),
+        ({**GOOD, "wheelset_x_m": [1, 2, 3, float("inf")]}, "wheelset_x_m[3] must be finite, got inf"),
+        ({**GOOD, "wheelset_x_m": "1234"}, "wheelset_x_m must be a list, got str '1234'"),
+        ({**GOOD, "start_position_m": None}, "start_position_m must be a number, got NoneType None"),
+        ({**GOOD, "track": 3}, "track must be a table or null, got int 3"),
+        ({**GOOD, "track": {"lead_in_m": float("inf")}}, "track.lead_in_m must be finite, got inf"),
+        ({**GOOD, "track": {"vertical": []}}, "track.vertical must be a non-empty list, got []"),
+        (
+            {**GOOD, "track": {"lateral": {"amplitude_m": 1e-3, "wavelength_m": 0}}},
+            "track.lateral.wavelength_m must be > 0, got 0",
+        ),
+        (
+            {**GOOD, "track": {"gauge": {"amplitude_m": -1e-3, "wavelength_m": 3}}},
+            "track.gauge.amplitude_m must be >= 0, got -0.001",
+        ),
+        ({**GOOD, "track": {"hunting": {"wavelength_m": 3}}}, "track.hunting.amplitude_m is required"),
+        (
+            {**GOOD, "track": {"stochastic": {"spectrum": "german-low", "bands": 100_001}}},
+            "track.stochastic.bands must be an integer in [1, 100000], got 100001",
+        ),
+        (
+            {**GOOD, "track": {"stochastic": {"spectrum": "german-low", "bands": 400.0}}},
+            "track.stochastic.bands must be an integer, got float 400.0",
+        ),
+        (
+            {**GOOD, "track": {"stochastic": {"spectrum": "fra", "track_class": True}}},
+            "track.stochastic.track_class must be an integer, got bool True",
+        ),
+        (
+            {**GOOD, "track": {"stochastic": {"spectrum": "german-low", "components": []}}},
+            "track.stochastic.components must be a non-empty list, got []",
+        ),
+        (
+            {**GOOD, "track": {"stochastic": {"spectrum": "german-low", "components": ["gauge", "gauge"]}}},
+            "track.stochastic.components lists an item twice",
+        ),
+        (
+            {**GOOD, "track": {"stochastic": {"spectrum": "german-low", "wavelength_min_m": 0}}},
+            "track.stochastic.wavelength_min_m must be > 0, got 0",
+        ),
+        (
+            {**GOOD, "track": {"stochastic": {"spectrum": "german-low", "scale": -1}}},
+            "track.stochastic.scale must be >= 0, got -1",
+        ),
+        (
+            {**GOOD, "track": {"stochastic": {"spectrum": "german-low", "table_dx_m": -1}}},
+            "track.stochastic.table_dx_m must be >= 0, got -1",
+        ),
+        ({**GOOD, "contact": {"conicity": 0.5}}, "contact.conicity must be in [0, 0.5), got 0.5"),
+        ({**GOOD, "contact": {"wheel_radius_m": 0}}, "contact.wheel_radius_m must be > 0, got 0"),
+        ({**GOOD, "contact": {"gauge_m": float("inf")}}, "contact.gauge_m must be finite, got inf"),
+        (
+            {**GOOD, "contact": {"friction_coefficient": 1.5}},
+            "contact.friction_coefficient must be in [0, 1]",
+        ),
+        ({**GOOD, "contact": {"youngs_modulus_Pa": -1}}, "contact.youngs_modulus_Pa must be > 0, got -1"),
+        ({**GOOD, "contact": {"normal_damping_Nspm": -1}}, "contact.normal_damping_Nspm must be >= 0"),
+        ({**GOOD, "contact": {"creep_scale": 0}}, "contact.creep_scale must be in (0, 2], got 0"),
+        (
+            {**GOOD, "contact": {"wheel_transverse_radius_m": 0}},
+            "contact.wheel_transverse_radius_m must not be 0 (inf = conical tread), got 0",
+        ),
+        (
+            {**GOOD, "contact": {"wheel_transverse_radius_m": float("nan")}},
+            "contact.wheel_transverse_radius_m must be a number, got float nan",
+        ),
     ],
 )
 def test_bad_configure_payload_names_key_and_rule(payload: dict, says: str) -> None:
     with pytest.raises(ValueError) as info:
         check_configure(payload)
     assert says in str(info.value)
-    with pytest.raises(ValueError):  # the model's own checks (not yet the schema) agree
+    with pytest.raises(ValueError) as info:  # the service's one entry checks with the schema
         TrackModel.from_config(payload)
+    assert says in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("payload", "says"),
+    [
+        (
+            {**GOOD, "contact": {"wheel_transverse_radius_m": -0.2}},
+            "contact.wheel_transverse_radius_m = -0.2 with rail_crown_radius_m = 0.3 gives conformal",
+        ),
+        (
+            {**GOOD, "contact": {"gauge_m": 1.668}},
+            "contact.contact_half_distance_m must lie between gauge_m/2 = 0.834 m and gauge_m/2 + 0.1 m",
+        ),
+        (
+            {**GOOD, "track": {"stochastic": [{"spectrum": "german-low"}, {"spectrum": "fra"}]}},
+            "track.stochastic[1].track_class is required for spectrum 'fra' (1 … 6)",
+        ),
+        (
+            {**GOOD, "track": {"stochastic": {"spectrum": "german-low", "track_class": 3}}},
+            "track.stochastic.track_class applies to spectrum 'fra' only",
+        ),
+        (
+            {**GOOD, "track": {"stochastic": {"spectrum": "german-low", "wavelength_max_m": 1.5}}},
+            "track.stochastic.wavelength_max_m must be > 2 (wavelength_min_m), got 1.5",
+        ),
+        (
+            {**GOOD, "track": {"stochastic": {"spectrum": "german-low", "table_dx_m": 0.6}}},
+            "track.stochastic.table_dx_m must be <= 0.5 (wavelength_min_m/4), got 0.6",
+        ),
+    ],
+)
+def test_rules_between_keys_follow_the_schema(payload: dict, says: str) -> None:
+    with pytest.raises(ValueError) as info:
+        TrackModel.from_config(payload)
+    assert says in str(info.value)
+
+
+def test_contact_parameters_built_in_python_are_checked_alike() -> None:
+    with pytest.raises(ValueError, match=r"contact.conicity must be in \[0, 0.5\), got 0.6"):
+        ContactParameters(conicity=0.6)
+    with pytest.raises(ValueError, match="conformal"):
+        ContactParameters(wheel_transverse_radius_m=-0.1)
 
 
 def test_configure_payload_allows_what_the_model_takes() -> None:

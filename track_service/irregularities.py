@@ -36,7 +36,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from track_service import validation as v
 from track_service._jit import kernel
 from track_service.parameters import ContactParameters, klingel_wavelength_m
 
@@ -222,6 +221,7 @@ def hunting(
 
 COMPONENTS = ("vertical", "lateral", "cross_level", "gauge")
 SPECTRA = ("fra", "german-low", "german-high")
+WAVELENGTH_MIN_M, WAVELENGTH_MAX_M = 2.0, 100.0  # the default band of a stochastic irregularity
 
 # How each component reaches the rails: (direction, (left weight, right weight)).
 _COMPONENT_RAILS: dict[str, tuple[int, tuple[float, float]]] = {
@@ -322,8 +322,8 @@ class StochasticIrregularity(Irregularity):
         track_class: int | None = None,
         components: Sequence[str] = COMPONENTS,
         seed: int = 0,
-        wavelength_min_m: float = 2.0,
-        wavelength_max_m: float = 100.0,
+        wavelength_min_m: float = WAVELENGTH_MIN_M,
+        wavelength_max_m: float = WAVELENGTH_MAX_M,
         bands: int = 400,
         scale: float = 1.0,
         table_dx_m: float | None = None,
@@ -709,83 +709,39 @@ def _accumulate(
 # ---------------------------------------------------------------- configuration
 
 
-def _harmonic_from_table(kind: str, table: Any, path: str, contact: ContactParameters) -> Harmonic:
-    optional = {
-        "vertical": ("lag_deg", "phase_deg"),
-        "hunting": ("wavelength_m", "phase_deg", "conicity", "wheel_radius_m", "contact_half_distance_m"),
-    }.get(kind, ("phase_deg",))
-    required = ("amplitude_m",) if kind == "hunting" else ("amplitude_m", "wavelength_m")
-    v.table(table, path, required + optional, required)
-    name = lambda key: v.join(path, key)  # noqa: E731
-    amplitude = v.number(table["amplitude_m"], name("amplitude_m"), ge=0.0)
-    phase = v.number(table.get("phase_deg", 0.0), name("phase_deg"))
+def _harmonic_from_table(kind: str, table: Mapping[str, Any], contact: ContactParameters) -> Harmonic:
+    amplitude, phase = float(table["amplitude_m"]), float(table.get("phase_deg", 0.0))
     if kind == "hunting":
         if "wavelength_m" in table:
-            wavelength = v.number(table["wavelength_m"], name("wavelength_m"), gt=0.0)
+            wavelength = float(table["wavelength_m"])
         else:
-            lam = v.number(table.get("conicity", contact.conicity), name("conicity"), gt=0.0)
-            r0 = v.number(table.get("wheel_radius_m", contact.wheel_radius_m), name("wheel_radius_m"), gt=0.0)
-            b0 = v.number(
-                table.get("contact_half_distance_m", contact.contact_half_distance_m),
-                name("contact_half_distance_m"),
-                gt=0.0,
+            wavelength = klingel_wavelength_m(
+                float(table.get("conicity", contact.conicity)),
+                float(table.get("wheel_radius_m", contact.wheel_radius_m)),
+                float(table.get("contact_half_distance_m", contact.contact_half_distance_m)),
             )
-            wavelength = klingel_wavelength_m(lam, r0, b0)
         return hunting(amplitude, wavelength, phase)
-    wavelength = v.number(table["wavelength_m"], name("wavelength_m"), gt=0.0)
+    wavelength = float(table["wavelength_m"])
     if kind == "vertical":
-        lag = v.number(table.get("lag_deg", 0.0), name("lag_deg"))
-        return harmonic_vertical(amplitude, wavelength, lag, phase)
+        return harmonic_vertical(amplitude, wavelength, float(table.get("lag_deg", 0.0)), phase)
     factory = {"lateral": harmonic_lateral, "cross_level": harmonic_cross_level, "gauge": harmonic_gauge}[
         kind
     ]
     return factory(amplitude, wavelength, phase)
 
 
-_STOCHASTIC_KEYS = (
-    "spectrum",
-    "track_class",
-    "components",
-    "seed",
-    "wavelength_min_m",
-    "wavelength_max_m",
-    "bands",
-    "scale",
-    "table_dx_m",
-)
-
-
-def _stochastic_from_table(table: Any, path: str) -> StochasticIrregularity:
-    v.table(table, path, _STOCHASTIC_KEYS, ("spectrum",))
-    name = lambda key: v.join(path, key)  # noqa: E731
-    spectrum = v.choice(table["spectrum"], name("spectrum"), SPECTRA)
-    track_class = None
-    if spectrum == "fra":
-        if "track_class" not in table:
-            raise ValueError(f"{name('track_class')} is required for spectrum 'fra' (1 … 6)")
-        track_class = v.integer(table["track_class"], name("track_class"), ge=1, le=6)
-    elif "track_class" in table:
-        raise ValueError(f"{name('track_class')} applies to spectrum 'fra' only")
-    components = table.get("components", list(COMPONENTS))
-    if not isinstance(components, list | tuple) or not components:
-        raise ValueError(f"{name('components')} must be a non-empty list of {', '.join(COMPONENTS)}")
-    for i, c in enumerate(components):
-        v.choice(c, f"{name('components')}[{i}]", COMPONENTS)
-    if len(set(components)) != len(components):
-        raise ValueError(f"{name('components')} lists a component twice: {components!r}")
-    l_min = v.number(table.get("wavelength_min_m", 2.0), name("wavelength_min_m"), gt=0.0)
-    l_max = v.number(table.get("wavelength_max_m", 100.0), name("wavelength_max_m"), gt=l_min)
+def _stochastic_from_table(table: Mapping[str, Any]) -> StochasticIrregularity:
     dx = table.get("table_dx_m")
     return StochasticIrregularity(
-        spectrum,
-        track_class,
-        tuple(components),
-        seed=v.integer(table.get("seed", 0), name("seed"), ge=0),
-        wavelength_min_m=l_min,
-        wavelength_max_m=l_max,
-        bands=v.integer(table.get("bands", 400), name("bands"), ge=1, le=100_000),
-        scale=v.number(table.get("scale", 1.0), name("scale"), ge=0.0),
-        table_dx_m=None if dx is None else v.number(dx, name("table_dx_m"), ge=0.0, le=l_min / 4.0),
+        table["spectrum"],
+        table.get("track_class"),
+        tuple(table.get("components", COMPONENTS)),
+        seed=table.get("seed", 0),
+        wavelength_min_m=float(table.get("wavelength_min_m", WAVELENGTH_MIN_M)),
+        wavelength_max_m=float(table.get("wavelength_max_m", WAVELENGTH_MAX_M)),
+        bands=table.get("bands", 400),
+        scale=float(table.get("scale", 1.0)),
+        table_dx_m=None if dx is None else float(dx),
     )
 
 
@@ -793,25 +749,26 @@ CONFIG_KEYS = ("vertical", "lateral", "cross_level", "gauge", "hunting", "stocha
 
 
 def from_config(
-    mapping: Mapping[str, Any] | None, contact: ContactParameters | None = None, path: str = "track"
+    mapping: Mapping[str, Any] | None, contact: ContactParameters | None = None
 ) -> IrregularitySum:
-    """The sum of the models in a scenario-style table with optional keys vertical, lateral,
-    cross_level, gauge, hunting, stochastic — each a table or a list of tables (summed).
+    """The sum of the models in a configure payload's `track` table with optional keys vertical,
+    lateral, cross_level, gauge, hunting, stochastic — each a table or a list of tables (summed).
 
-    `contact` supplies Klingel's wavelength for a hunting input without `wavelength_m`.
-    Errors name the key, e.g. ``track.vertical.wavelength_m must be > 0, got -1``.
+    The table must be one `validation.check_configure` passed (TrackModel.from_config checks the
+    payload first; schemas/configure.schema.json describes the keys); `contact` supplies Klingel's
+    wavelength for a hunting input without `wavelength_m`.
     """
     if mapping is None:
         return perfect_track()
-    v.table(mapping, path, CONFIG_KEYS)
     contact = contact or ContactParameters()
     parts: list[Irregularity] = []
     for kind in CONFIG_KEYS:
         if kind not in mapping:
             continue
-        for item_path, item in v.tables(mapping[kind], v.join(path, kind)):
+        items = mapping[kind]
+        for item in [items] if isinstance(items, Mapping) else items:
             if kind == "stochastic":
-                parts.append(_stochastic_from_table(item, item_path))
+                parts.append(_stochastic_from_table(item))
             else:
-                parts.append(_harmonic_from_table(kind, item, item_path, contact))
+                parts.append(_harmonic_from_table(kind, item, contact))
     return IrregularitySum(tuple(parts))

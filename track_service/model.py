@@ -54,12 +54,12 @@ class TrackModel:
     ) -> None:
         self.irregularity = irregularity
         self.contact = contact
-        self.speed_mps = v.number(speed_mps, "speed_mps", ge=0.0)
+        self.speed_mps = float(speed_mps)
         offsets = np.asarray(wheelset_x_m, dtype=float)
         if offsets.shape != (4,) or not np.all(np.isfinite(offsets)):
             raise ValueError(f"wheelset_x_m must be 4 finite numbers, got {wheelset_x_m!r}")
         self.wheelset_x_m = offsets
-        self.start_position_m = v.number(start_position_m, "start_position_m")
+        self.start_position_m = float(start_position_m)
         self.contact_model = ContactModel(contact)
         self._x0 = offsets + self.start_position_m  # x_j(t) = x0_j + V t, the one formula used
         self._x0_both = np.concatenate([self._x0, self._x0])
@@ -70,28 +70,20 @@ class TrackModel:
     def from_config(cls, mapping: Mapping[str, Any]) -> TrackModel:
         """Build from {"speed_mps", "wheelset_x_m"?, "start_position_m"?, "track"?: {…}, "contact"?: {…}}
         (`track.lead_in_m`, default 0: fade the irregularities in over that length from the front
-        wheelset's start position);
-        every error names the key (``speed_mps``, ``track.vertical.wavelength_m``, ``contact.conicity``…)."""
-        v.table(
-            mapping, "", ("speed_mps", "wheelset_x_m", "start_position_m", "track", "contact"), ("speed_mps",)
-        )
-        speed = v.number(mapping["speed_mps"], "speed_mps", ge=0.0)
-        wheelset_x = mapping.get("wheelset_x_m", DEFAULT_WHEELSET_X_M)
-        if not isinstance(wheelset_x, list | tuple) or len(wheelset_x) != 4:
-            raise ValueError(f"wheelset_x_m must be a list of 4 numbers, got {wheelset_x!r}")
-        wheelset_x = [v.number(x, f"wheelset_x_m[{i}]") for i, x in enumerate(wheelset_x)]
-        start = v.number(mapping.get("start_position_m", 0.0), "start_position_m")
-        contact = ContactParameters.from_mapping(mapping.get("contact"), "contact")
-        track = mapping.get("track") or {}
-        if not isinstance(track, Mapping):
-            raise ValueError(f"track must be a table, got {type(track).__name__}")
-        track = dict(track)
-        lead_in_m = v.number(track.pop("lead_in_m", 0.0), "track.lead_in_m", ge=0.0)
-        irregularity: Irregularity = from_config(track, contact, "track")
+        wheelset's start position), checked first by `validation.check_configure`
+        (schemas/configure.schema.json, then the rules between keys): every error names the key
+        with its bound or allowed values (``track.vertical.wavelength_m must be > 0, got -1``)."""
+        config = v.check_configure(mapping)
+        wheelset_x = config.get("wheelset_x_m", DEFAULT_WHEELSET_X_M)
+        start = config.get("start_position_m", 0.0)
+        contact = ContactParameters.from_mapping(config.get("contact"))
+        track = dict(config.get("track") or {})
+        lead_in_m = track.pop("lead_in_m", 0.0)
+        irregularity: Irregularity = from_config(track, contact)
         if lead_in_m > 0.0:
             # the ramp starts where the front wheelset stands at t = 0
             irregularity = LeadIn(irregularity, start + max(wheelset_x), lead_in_m)
-        return cls(irregularity, contact, speed, wheelset_x, start)
+        return cls(irregularity, contact, config["speed_mps"], wheelset_x, start)
 
     # ------------------------------------------------------------ track
 

@@ -73,20 +73,17 @@ class ContactParameters:
     normal_damping_Nspm: float = 0.0
     creep_scale: float = 1.0
 
-    def __post_init__(self) -> None:
-        _validate({f.name: getattr(self, f.name) for f in fields(self)}, "contact")
+    def __post_init__(self) -> None:  # as the payload's `contact` (from_mapping: checked there)
+        v.check_contact({f.name: getattr(self, f.name) for f in fields(self)})
 
     @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any] | None, path: str = "contact") -> ContactParameters:
-        """Build from a scenario table; unknown keys, wrong types and impossible values raise
-        ValueError naming the key (e.g. ``contact.friction_coefficient``)."""
-        if mapping is None:
-            return cls()
-        v.table(mapping, path, [f.name for f in fields(cls)])
-        values: dict[str, Any] = {f.name: f.default for f in fields(cls)}
-        values.update(mapping)
-        _validate(values, path)
-        return cls(**{key: float(value) for key, value in values.items()})
+    def from_mapping(cls, mapping: Mapping[str, Any] | None) -> ContactParameters:
+        """From a configure payload's `contact` table that `validation.check_configure` returned
+        (checked, numbers as floats; TrackModel.from_config), without checking it again."""
+        params = object.__new__(cls)
+        for f in fields(cls):
+            object.__setattr__(params, f.name, (mapping or {}).get(f.name, f.default))
+        return params
 
     @property
     def contact_angle_rad(self) -> float:
@@ -101,38 +98,3 @@ class ContactParameters:
     def klingel_wavelength_m(self) -> float:
         """Klingel's wavelength for these r0, b0, λ (18.234 m with the defaults)."""
         return klingel_wavelength_m(self.conicity, self.wheel_radius_m, self.contact_half_distance_m)
-
-
-def _validate(values: Mapping[str, Any], path: str) -> None:
-    """Types and physically possible ranges of every ContactParameters field."""
-
-    def name(key: str) -> str:
-        return v.join(path, key)
-
-    r_rail = v.number(values["rail_crown_radius_m"], name("rail_crown_radius_m"), gt=0.0)
-    v.number(values["wheel_radius_m"], name("wheel_radius_m"), gt=0.0)
-    r_wy = v.number(values["wheel_transverse_radius_m"], name("wheel_transverse_radius_m"), allow_inf=True)
-    # λ < 0.5: a tread cone, not a flange (contact angle below 27°).
-    v.number(values["conicity"], name("conicity"), ge=0.0, lt=0.5)
-    b0 = v.number(values["contact_half_distance_m"], name("contact_half_distance_m"), gt=0.0)
-    gauge = v.number(values["gauge_m"], name("gauge_m"), gt=0.0)
-    v.number(values["friction_coefficient"], name("friction_coefficient"), ge=0.0, le=1.0)
-    v.number(values["youngs_modulus_Pa"], name("youngs_modulus_Pa"), gt=0.0)
-    v.number(values["poisson_ratio"], name("poisson_ratio"), ge=0.0, le=0.5)
-    v.number(values["normal_damping_Nspm"], name("normal_damping_Nspm"), ge=0.0)
-    v.number(values["creep_scale"], name("creep_scale"), gt=0.0, le=2.0)
-    if r_wy == 0.0:
-        raise ValueError(f"{name('wheel_transverse_radius_m')} must be non-zero (inf = conical tread)")
-    # Hertz needs a positive lateral curvature sum: a concave tread must be flatter than the rail.
-    if 1.0 / r_wy + 1.0 / r_rail <= 0.0:
-        raise ValueError(
-            f"{name('wheel_transverse_radius_m')} = {r_wy!r} with rail_crown_radius_m = {r_rail!r} "
-            "gives conformal (non-Hertzian) contact; a concave tread needs |radius| > "
-            "rail_crown_radius_m"
-        )
-    # The contact points lie on the rail heads, just outside the gauge line (head ≈ 70 mm wide).
-    if not gauge / 2.0 <= b0 <= gauge / 2.0 + 0.1:
-        raise ValueError(
-            f"{name('contact_half_distance_m')} must lie between gauge_m/2 = {gauge / 2:g} m and "
-            f"gauge_m/2 + 0.1 m, got {b0!r}"
-        )

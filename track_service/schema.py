@@ -75,7 +75,7 @@ def resolve(instance: Any, name: str, prefix: str = "") -> Any:
 
 def check(instance: Any, schema: Mapping[str, Any], prefix: str = "") -> None:
     """Raise ValueError naming the first (shallowest) error of `instance` against `schema`."""
-    errors = list(_validator(json.dumps(schema)).iter_errors(instance))
+    errors = list(_validator_of(schema).iter_errors(instance))
     if errors:
         depth = min(len(e.absolute_path) for e in errors)
         raise ValueError(_message(next(e for e in errors if len(e.absolute_path) == depth), prefix))
@@ -86,6 +86,20 @@ def check_schema(name: str) -> None:
     from jsonschema import Draft202012Validator
 
     Draft202012Validator.check_schema(document(name))
+
+
+_BY_ID: dict[int, tuple[Mapping[str, Any], Any]] = {}  # id → (schema kept alive, its validator)
+
+
+def _validator_of(schema: Mapping[str, Any]) -> Any:
+    """The validator of `schema` (not changed after its first check, as the documents are): found
+    by identity, which spares serialising the document (60 µs for configure's) at every check."""
+    entry = _BY_ID.get(id(schema))
+    if entry is None or entry[0] is not schema:
+        if len(_BY_ID) >= 64:  # schemas built on the fly must not pile up
+            _BY_ID.clear()
+        entry = _BY_ID[id(schema)] = (schema, _validator(json.dumps(schema)))
+    return entry[1]
 
 
 @cache
@@ -202,7 +216,7 @@ def _message(error: Any, prefix: str) -> str:
     )
     got = f"got {type(value).__name__} {value!r}"
     if error.validator == "type":
-        return f"{name} must be {_kind(schema)}, {got}"
+        return f"{name or 'the document'} must be {_kind(schema)}, {got}"
     if error.validator in ("anyOf", "oneOf"):
         return f"{name} must be {' or '.join(_kind(s) for s in rule)}, {got}"
     if error.validator == "required":
@@ -210,7 +224,7 @@ def _message(error: Any, prefix: str) -> str:
         hint = schema.get("properties", {}).get(missing, {}).get("description")
         return f"{key_name(name, [missing])} is required" + (f": {hint}" if hint else "")
     if error.validator == "additionalProperties":
-        unknown = sorted(k for k in value if k not in schema.get("properties", {}))
+        unknown = sorted((k for k in value if k not in schema.get("properties", {})), key=str)
         known = ", ".join(schema.get("properties", {}))
         return f"{key_name(name, [unknown[0]])} is not a known key (known: {known})"
     if error.validator == "enum":
@@ -219,6 +233,9 @@ def _message(error: Any, prefix: str) -> str:
         return f"{name} must be {_range(schema)}, got {value!r}"
     if error.validator == "finite":
         return f"{name} must be finite, got {value!r}"
+    if error.validator == "not" and isinstance(rule, Mapping) and "const" in rule:
+        hint = f" ({schema['description']})" if "description" in schema else ""
+        return f"{name} must not be {rule['const']!r}{hint}, got {value!r}"
     if error.validator == "minItems":
         return (
             f"{name} must be a non-empty list, got []"

@@ -1,103 +1,92 @@
-"""Checks for scenario-style mappings: every error names the offending key by its dotted path.
+"""The checks of a configure payload: its schema, then the rules between keys.
 
-`check_configure` checks a whole configure payload against schemas/configure.schema.json (the one
-definition of its keys and bounds, shared with the scenario file; track_service/schema.py). The
-helpers below check the Python API's arguments in `parameters`, `irregularities` and `model`, in
-the same words, e.g. ``track.vertical.wavelength_m must be > 0, got -1``.
+`check_configure` is the one check of everything `TrackModel.from_config` takes: the payload
+against schemas/configure.schema.json (every key's type, bound, allowed values and the caps, e.g.
+``track.vertical.wavelength_m must be > 0, got -1``; track_service/schema.py), then the few rules
+between keys that JSON Schema cannot state with the defaults in mind. `check_contact` is the same
+for ContactParameters built in Python. `number` checks a Python argument that no schema describes.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
+SCHEMA = "configure.schema.json"
 
-def check_configure(config: Any) -> None:
-    """Raise ValueError naming the first key of a configure payload that its schema refuses (the
-    rules between keys are TrackModel.from_config's)."""
+
+def check_configure(config: Any) -> dict[str, Any]:
+    """`config` checked (schema, then the rules between keys), as a new dict; raises ValueError
+    naming the first bad key."""
+    from track_service.parameters import ContactParameters
+    from track_service.schema import resolve
+
+    resolved: dict[str, Any] = resolve(config, SCHEMA)
+    contact = {name: getattr(ContactParameters, name) for name in ContactParameters.__dataclass_fields__}
+    contact_rules({**contact, **(resolved.get("contact") or {})}, "contact")
+    track = resolved.get("track") or {}
+    stochastic = track.get("stochastic", [])
+    if isinstance(stochastic, Mapping):
+        stochastic_rules(stochastic, "track.stochastic")
+    else:
+        for i, item in enumerate(stochastic):
+            stochastic_rules(item, f"track.stochastic[{i}]")
+    return resolved
+
+
+def check_contact(values: Mapping[str, Any], path: str = "contact") -> None:
+    """Every ContactParameters field in `values` checked as the configure payload's `contact`."""
     from track_service.schema import check, document
 
-    check(config, document("configure.schema.json"))
+    check(values, document(SCHEMA)["properties"]["contact"], path)
+    contact_rules(values, path)
 
 
-def join(path: str, key: str) -> str:
-    """Dotted name of `key` below `path` ("" = top level)."""
-    return f"{path}.{key}" if path else key
+def contact_rules(values: Mapping[str, Any], path: str) -> None:
+    """The rules between the (schema-checked, complete) contact keys."""
+    r_wy, r_rail = values["wheel_transverse_radius_m"], values["rail_crown_radius_m"]
+    # Hertz needs a positive lateral curvature sum: a concave tread must be flatter than the rail.
+    if 1.0 / r_wy + 1.0 / r_rail <= 0.0:
+        raise ValueError(
+            f"{path}.wheel_transverse_radius_m = {r_wy!r} with rail_crown_radius_m = {r_rail!r} "
+            "gives conformal (non-Hertzian) contact; a concave tread needs |radius| > "
+            "rail_crown_radius_m"
+        )
+    # The contact points lie on the rail heads, just outside the gauge line (head ≈ 70 mm wide).
+    b0, gauge = values["contact_half_distance_m"], values["gauge_m"]
+    if not gauge / 2.0 <= b0 <= gauge / 2.0 + 0.1:
+        raise ValueError(
+            f"{path}.contact_half_distance_m must lie between gauge_m/2 = {gauge / 2:g} m and "
+            f"gauge_m/2 + 0.1 m, got {b0!r}"
+        )
 
 
-def table(value: Any, path: str, allowed: Iterable[str], required: Iterable[str] = ()) -> Mapping[str, Any]:
-    """`value` must be a mapping with string keys from `allowed` that contains every `required` key."""
-    if not isinstance(value, Mapping):
-        raise ValueError(f"{path or 'configuration'} must be a table, got {type(value).__name__}")
-    allowed = set(allowed)
-    for key in value:
-        if not isinstance(key, str):
-            raise ValueError(f"{path or 'configuration'} has a non-string key {key!r}")
-        if key not in allowed:
-            raise ValueError(f"{join(path, key)} is not a known key (known: {', '.join(sorted(allowed))})")
-    for key in required:
-        if key not in value:
-            raise ValueError(f"{join(path, key)} is required")
-    return value
+def stochastic_rules(table: Mapping[str, Any], path: str) -> None:
+    """The rules between the keys of one (schema-checked) `track.stochastic` table."""
+    from track_service.irregularities import WAVELENGTH_MAX_M, WAVELENGTH_MIN_M
+
+    if table["spectrum"] == "fra" and "track_class" not in table:
+        raise ValueError(f"{path}.track_class is required for spectrum 'fra' (1 … 6)")
+    if table["spectrum"] != "fra" and "track_class" in table:
+        raise ValueError(f"{path}.track_class applies to spectrum 'fra' only")
+    l_min = table.get("wavelength_min_m", WAVELENGTH_MIN_M)
+    l_max = table.get("wavelength_max_m", WAVELENGTH_MAX_M)
+    if not l_max > l_min:
+        raise ValueError(f"{path}.wavelength_max_m must be > {l_min:g} (wavelength_min_m), got {l_max!r}")
+    dx = table.get("table_dx_m", 0.0)
+    if not dx <= l_min / 4.0:
+        raise ValueError(f"{path}.table_dx_m must be <= {l_min / 4.0:g} (wavelength_min_m/4), got {dx!r}")
 
 
-def number(
-    value: Any,
-    name: str,
-    *,
-    gt: float | None = None,
-    ge: float | None = None,
-    lt: float | None = None,
-    le: float | None = None,
-    allow_inf: bool = False,
-) -> float:
-    """A real number (bool is not a number here) within the given bounds, as float."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+def number(value: Any, name: str, *, ge: float | None = None) -> float:
+    """A Python argument that no schema describes: a finite real number (not bool) >= `ge`."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or math.isnan(value):
         raise ValueError(f"{name} must be a number, got {type(value).__name__} {value!r}")
     v = float(value)
-    if math.isnan(v):
-        raise ValueError(f"{name} must be a number, got nan")
-    if math.isinf(v) and not allow_inf:
+    if math.isinf(v):
         raise ValueError(f"{name} must be finite, got {value!r}")
-    if gt is not None and not v > gt:
-        raise ValueError(f"{name} must be > {gt:g}, got {value!r}")
     if ge is not None and not v >= ge:
         raise ValueError(f"{name} must be >= {ge:g}, got {value!r}")
-    if lt is not None and not v < lt:
-        raise ValueError(f"{name} must be < {lt:g}, got {value!r}")
-    if le is not None and not v <= le:
-        raise ValueError(f"{name} must be <= {le:g}, got {value!r}")
     return v
-
-
-def integer(value: Any, name: str, *, ge: int | None = None, le: int | None = None) -> int:
-    """An integer (not bool, not a float with an integral value) within the given bounds."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
-    v = int(value)
-    if ge is not None and v < ge:
-        raise ValueError(f"{name} must be >= {ge}, got {v}")
-    if le is not None and v > le:
-        raise ValueError(f"{name} must be <= {le}, got {v}")
-    return v
-
-
-def choice(value: Any, name: str, choices: Iterable[str]) -> str:
-    """One of the strings in `choices`."""
-    choices = tuple(choices)
-    if not isinstance(value, str) or value not in choices:
-        raise ValueError(f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}")
-    return value
-
-
-def tables(value: Any, path: str) -> list[tuple[str, Any]]:
-    """A table or a list of tables, as (dotted path, table) pairs: ``path`` or ``path[i]``."""
-    if isinstance(value, Mapping):
-        return [(path, value)]
-    if isinstance(value, list | tuple):
-        if not value:
-            raise ValueError(f"{path} must be a table or a non-empty list of tables, got []")
-        return [(f"{path}[{i}]", item) for i, item in enumerate(value)]
-    raise ValueError(f"{path} must be a table or a list of tables, got {type(value).__name__}")
