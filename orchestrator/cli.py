@@ -302,7 +302,7 @@ def _cmd_build_fmu(args: argparse.Namespace) -> int:
 
 
 def _cmd_modal(args: argparse.Namespace) -> int:
-    from orchestrator.modal_command import run_modal
+    from orchestrator.analysis.modal_command import run_modal
 
     return run_modal(dict(args.param), args.wavelength or None, args.on_track, args.json)
 
@@ -334,13 +334,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _packaged_sweeps() -> list[str]:
-    from orchestrator.sweep_file import packaged_sweeps
+    from orchestrator.sweep.file import packaged_sweeps
 
     return packaged_sweeps()
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from orchestrator.sweep import SweepOptions, format_report, run_sweep
+    from orchestrator.sweep.runner import SweepOptions, format_report, run_sweep
 
     report = run_sweep(
         SweepOptions(
@@ -359,7 +359,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     import json
 
-    from orchestrator.bench import ROWS, format_table, run_bench
+    from orchestrator.bench.table import ROWS, format_table, run_bench
 
     rows = ROWS if not args.rows else tuple(r.strip() for r in args.rows.split(","))
     unknown = [r for r in rows if r not in ROWS]

@@ -17,7 +17,7 @@ from typing import Any
 
 import zenoh
 
-from track_service.zenoh_config import (
+from track_service.transport.zenoh_config import (
     DEFAULT_PORT,
     ZenohConfigError,
     build_config,

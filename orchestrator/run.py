@@ -14,17 +14,17 @@ from typing import Any
 
 import numpy as np
 
-from orchestrator import native
-from orchestrator.coupling import CoSimulation, DivergenceError, InProcessContact, StepRecord
-from orchestrator.equilibrium import EquilibriumError, static_equilibrium
-from orchestrator.errors import CommandError
-from orchestrator.observers import (
+from orchestrator.cosim import native
+from orchestrator.cosim.coupling import CoSimulation, DivergenceError, InProcessContact, StepRecord
+from orchestrator.cosim.equilibrium import EquilibriumError, static_equilibrium
+from orchestrator.cosim.observers import (
     Algorithm,
     LiveStatePublisher,
     PeakTracker,
     RecordingObserver,
     StepObserver,
 )
+from orchestrator.errors import CommandError
 from orchestrator.scenario import Scenario, ScenarioError, load_scenario
 from orchestrator.version import package_version
 from vehicle_fmu import variables as v
@@ -46,7 +46,7 @@ class RunOptions:
     progress: bool = True  # on stderr: a bar on a terminal, else a line every few seconds
     record: bool | None = None  # None: as the scenario says
     live_port: int | None = None  # serve the run to Foxglove's WebSocket protocol while recording
-    # told of every completed step after railcosim's own (orchestrator/observers.py)
+    # told of every completed step after railcosim's own (orchestrator/cosim/observers.py)
     observers: Sequence[StepObserver] = ()
 
 
@@ -174,15 +174,15 @@ def _contact_source(
     scenario: Scenario, options: RunOptions, track_config: dict[str, Any], run_id: str
 ) -> Iterator[Any]:
     """The track side: in-process model, an in-process service over Zenoh, or a remote one."""
-    from track_service.model import TrackModel
+    from track_service.physics.model import TrackModel
 
     if scenario.coupling == "monolithic" or options.transport == "direct":
         yield InProcessContact(TrackModel.from_config(track_config)), None
         return
     import zenoh
 
-    from track_service.client import TrackClient, TrackServiceError
-    from track_service.zenoh_config import ZenohConfigError, build_config, error_text, open_session
+    from track_service.transport.client import TrackClient, TrackServiceError
+    from track_service.transport.zenoh_config import ZenohConfigError, build_config, error_text, open_session
 
     timeout_s = scenario.run["service_timeout_s"]
     if options.connect or options.zenoh_config:
@@ -213,7 +213,7 @@ def _contact_source(
                 raise CommandError(f"track service at {where}: {exc}") from None
             yield client, session
         return
-    from track_service.service import TrackService
+    from track_service.transport.service import TrackService
 
     # one session shared by the service and the client: Zenoh delivers within it, no sockets
     config = build_config(listen=[], connect=[])
@@ -291,10 +291,10 @@ def _check_size(scenario: Scenario, out: Path) -> None:
 
 
 def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> RunResult:
-    from orchestrator.interface_check import InterfaceError, require_vehicle_interface
+    from orchestrator.cosim.interface_check import InterfaceError, require_vehicle_interface
     from orchestrator.recording import Recorder, RecordingError
     from orchestrator.recording.writer import expected_size_bytes
-    from track_service.client import TrackServiceError, TrackServiceTimeout
+    from track_service.transport.client import TrackServiceError, TrackServiceTimeout
     from vehicle_fmu.build import build_fmu, cache_dir, default_fmu_path
     from vehicle_fmu.modal import modal_analysis
 
@@ -406,8 +406,8 @@ def make_simulator(
     gravity_mps2: float,
 ) -> tuple[Algorithm, np.ndarray]:
     """The stepping object of the scenario's coupling, initialised in static equilibrium."""
-    from orchestrator.monolithic import MonolithicReference
-    from track_service.client import TrackServiceError
+    from orchestrator.cosim.monolithic import MonolithicReference
+    from track_service.transport.client import TrackServiceError
 
     try:
         u0 = static_equilibrium(M, K, gravity_mps2, source)

@@ -154,13 +154,12 @@ def _vehicle_checks(vehicle: Mapping[str, Any]) -> None:
 
 
 def _check_track_and_contact(scenario: Scenario) -> None:
-    """The track service's own schema, then its model built once for the rules between keys."""
-    from track_service.model import TrackModel
-    from track_service.validation import check_configure
+    """The track and contact as the track service checks them: its model built once (its schema,
+    then the rules between keys: TrackModel.from_config)."""
+    from track_service.physics.model import TrackModel
 
     config = scenario.track_config()
     try:
-        check_configure(config)
         TrackModel.from_config(config)
     except (ValueError, TypeError, KeyError) as exc:
         raise ScenarioError(str(exc).strip("'\"")) from None

@@ -31,7 +31,7 @@ class ZenohTestNetwork:
 
     def client(self, run_id: str, config: Mapping[str, Any] | None = None) -> Any:
         """A `TrackClient` for `run_id`, waited until the service is alive, configured if asked."""
-        from track_service.client import TrackClient
+        from track_service.transport.client import TrackClient
 
         client = TrackClient(self.session, run_id, self.timeout_s)
         self._clients.append(client)
@@ -50,8 +50,8 @@ class ZenohTestNetwork:
 @pytest.fixture
 def railcosim_network() -> Iterator[ZenohTestNetwork]:
     """An in-process Zenoh network with a track service; closed after the test."""
-    from track_service.service import TrackService
-    from track_service.zenoh_config import build_config, open_session
+    from track_service.transport.service import TrackService
+    from track_service.transport.zenoh_config import build_config, open_session
 
     session = open_session(build_config(listen=[], connect=[]))
     network = ZenohTestNetwork(session, TrackService(session, None))

@@ -49,7 +49,7 @@ def test_bench_json_has_every_row_and_the_rows_agree_with_the_reference() -> Non
 
 
 def test_steal_fraction_is_the_share_of_wanted_cpu_time_given_to_others() -> None:
-    from orchestrator.bench import busy_and_steal_s, steal_fraction
+    from orchestrator.bench.table import busy_and_steal_s, steal_fraction
 
     # 3 s run and 1 s stolen between the readings: a quarter of the wanted time went elsewhere
     assert steal_fraction((10.0, 2.0), (13.0, 3.0)) == pytest.approx(0.25)

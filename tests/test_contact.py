@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq, fsolve
 
-from track_service.contact import ContactModel
-from track_service.hertz import hertz_contact, linearised_normal_stiffness, shape_for
-from track_service.irregularities import from_config, perfect_track
-from track_service.kalker import creep_coefficients
-from track_service.model import TrackModel, on_track_stiffness, static_wheel_load_N
-from track_service.parameters import ContactParameters
+from track_service.physics.contact import ContactModel
+from track_service.physics.hertz import hertz_contact, linearised_normal_stiffness, shape_for
+from track_service.physics.irregularities import from_config, perfect_track
+from track_service.physics.kalker import creep_coefficients
+from track_service.physics.model import TrackModel, on_track_stiffness, static_wheel_load_N
+from track_service.physics.parameters import ContactParameters
 from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, ContactResult
 
 PARAMS = ContactParameters()
@@ -203,7 +203,7 @@ def test_creep_forces_only_dissipate() -> None:
 
 def test_creep_forces_are_kalkers_law_saturated_as_shen_hedrick_elkins() -> None:
     """Independent route: Hertz patch at the wheel's load → f_ij → linear law → saturation."""
-    from track_service.saturation import saturate
+    from track_service.physics.saturation import saturate
 
     model = ContactModel(PARAMS)
     rng = np.random.default_rng(5)

@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator.compare import relative_errors, simulate, variant
-from orchestrator.frequency_response import harmonic_response, on_track_matrices, vertical_rail_input
+from orchestrator.analysis.compare import relative_errors, simulate, variant
+from orchestrator.analysis.frequency_response import harmonic_response, on_track_matrices, vertical_rail_input
 from orchestrator.run import wheelset_positions_m
 
 pytestmark = pytest.mark.slow

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.compare import trace_from_recording
+from orchestrator.analysis.compare import trace_from_recording
 from orchestrator.run import RunOptions, execute
 
 pytestmark = pytest.mark.integration
@@ -197,9 +197,9 @@ def test_other_processes_can_watch_the_vehicle_state_live(tmp_path: Path) -> Non
     recording's."""
     import threading
 
-    from track_service import keys
-    from track_service.protocol import decode_vehicle_state
-    from track_service.zenoh_config import build_config, open_session
+    from track_service.transport import keys
+    from track_service.transport.protocol import decode_vehicle_state
+    from track_service.transport.zenoh_config import build_config, open_session
 
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     states: list = []

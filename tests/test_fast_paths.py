@@ -14,8 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from track_service import protocol as p
-from track_service.irregularities import (
+from track_service.physics.irregularities import (
     Irregularity,
     IrregularitySum,
     LeadIn,
@@ -23,8 +22,9 @@ from track_service.irregularities import (
     harmonic_lateral,
     harmonic_vertical,
 )
-from track_service.model import TrackModel
+from track_service.physics.model import TrackModel
 from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, BUFFER_SIZE, FIELD_SLICES, ContactResult
+from track_service.transport import protocol as p
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = {
@@ -236,8 +236,8 @@ def test_non_finite_positions_are_refused_not_tabulated() -> None:
 
 def test_warm_up_compiles_every_per_step_kernel() -> None:
     """TrackService calls it before announcing itself: no step pays for numba's compilation."""
-    from track_service import contact, irregularities
-    from track_service.model import warm_up
+    from track_service.physics import contact, irregularities
+    from track_service.physics.model import warm_up
 
     warm_up()
     for compiled in (
@@ -272,8 +272,8 @@ def test_the_kernels_work_without_any_writable_cache_directory(tmp_path: Path) -
     process (here: the small penetration kernel, to keep the test short)."""
     script = (
         "import numpy as np\n"
-        "from track_service import contact\n"
-        "from track_service.parameters import ContactParameters\n"
+        "from track_service.physics import contact\n"
+        "from track_service.physics.parameters import ContactParameters\n"
         "assert type(contact._penetrations._cache).__name__ == 'NullCache'\n"
         "q = np.zeros((4, 4)); q[:, 0] = -1e-4\n"
         "d = contact.ContactModel(ContactParameters()).penetration_m(q)\n"

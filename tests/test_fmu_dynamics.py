@@ -10,7 +10,7 @@ import pytest
 import scipy.linalg
 from scipy.optimize import curve_fit
 
-from orchestrator.newmark import LinearNewmark, period_elongation
+from orchestrator.cosim.newmark import LinearNewmark, period_elongation
 from vehicle_fmu import variables as v
 from vehicle_fmu.modal import modal_analysis
 from vehicle_fmu.runtime import VehicleFMU, VehicleFMUError

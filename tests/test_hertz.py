@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from track_service.hertz import (
+from track_service.physics.hertz import (
     approach_from_normal_force,
     curvature_sums_per_m,
     effective_modulus_Pa,
@@ -17,7 +17,7 @@ from track_service.hertz import (
     normal_force_from_approach,
     shape_for,
 )
-from track_service.parameters import ContactParameters
+from track_service.physics.parameters import ContactParameters
 
 E, NU = 210e9, 0.3
 
@@ -167,7 +167,7 @@ def _samples_of_m() -> np.ndarray:
 def test_elliptic_integrals_equal_scipys_bit_for_bit() -> None:
     from scipy.special import ellipe, ellipk
 
-    from track_service import numerics
+    from track_service.physics import numerics
 
     ms = _samples_of_m()
     ours_k = np.array([numerics.ellipk(float(m)) for m in ms])
@@ -181,11 +181,11 @@ def test_elliptic_integrals_equal_scipys_bit_for_bit() -> None:
 
 def test_the_hertz_shape_equals_the_scipy_solution_bit_for_bit() -> None:
     """The shape equation solved with scipy.optimize.brentq and scipy.special (as hertz_shape did
-    before track_service.numerics) gives the same m for every axis ratio, hence the same shape."""
+    before track_service.physics.numerics) gives the same m for every axis ratio, hence the same shape."""
     from scipy.optimize import brentq
     from scipy.special import ellipe, ellipk
 
-    from track_service import numerics
+    from track_service.physics import numerics
 
     rng = np.random.default_rng(7)
     ratios = np.concatenate(
@@ -211,7 +211,7 @@ def test_the_hertz_shape_equals_the_scipy_solution_bit_for_bit() -> None:
 
 
 def test_brentq_refuses_an_unbracketed_or_unconverged_root() -> None:
-    from track_service import numerics
+    from track_service.physics import numerics
 
     with pytest.raises(ValueError, match="different signs"):
         numerics.brentq(lambda x: x * x + 1.0, -1.0, 1.0, 1e-12, 1e-12, 100)

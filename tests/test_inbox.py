@@ -1,5 +1,5 @@
 """How the exchange waits: busy or blocking, it delivers every sample, times out on time, and a
-busy-waiting service stops using a core once its runs stop (track_service/inbox.py)."""
+busy-waiting service stops using a core once its runs stop (track_service/transport/inbox.py)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
-from track_service.inbox import BusyServer, Inbox
-from track_service.zenoh_config import build_config, open_session
+from track_service.transport.inbox import BusyServer, Inbox
+from track_service.transport.zenoh_config import build_config, open_session
 
 pytestmark = pytest.mark.integration
 

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 from synthetic import synthetic_step
 
-from orchestrator.indices import (
+from orchestrator.analysis.indices import (
     IndexCalculator,
     SlidingMean,
     nadal_limit,
     prudhomme_limit_N,
     window_samples,
 )
-from orchestrator.sperling import SpectralWz, weighting, wz_classic, wz_harmonic_spectral
+from orchestrator.analysis.sperling import SpectralWz, weighting, wz_classic, wz_harmonic_spectral
 from track_service.result import ContactResult
 
 Q0 = 94_600.0

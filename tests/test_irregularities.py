@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from track_service.irregularities import (
+from track_service.physics.irregularities import (
     LATERAL,
     VERTICAL,
     IrregularitySum,
@@ -21,8 +21,8 @@ from track_service.irregularities import (
     hunting,
     spectral_density,
 )
-from track_service.model import TrackModel
-from track_service.parameters import ContactParameters
+from track_service.physics.model import TrackModel
+from track_service.physics.parameters import ContactParameters
 
 X = np.linspace(-40.0, 160.0, 4001)
 

@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from track_service.hertz import hertz_contact, shape_for
-from track_service.kalker import (
+from track_service.physics.hertz import hertz_contact, shape_for
+from track_service.physics.kalker import (
     RATIO_NODES,
     TABLE,
     creep_coefficients,
     kalker_coefficients,
     poisson_weights,
 )
-from track_service.parameters import ContactParameters
+from track_service.physics.parameters import ContactParameters
 
 
 def test_table_values_at_the_nodes() -> None:

@@ -8,9 +8,13 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from track_service.contact import ContactModel
-from track_service.model import WHEELSET_MASS_KG, static_wheel_load_N
-from track_service.parameters import PAPER_KLINGEL_WAVELENGTH_M, ContactParameters, klingel_wavelength_m
+from track_service.physics.contact import ContactModel
+from track_service.physics.model import WHEELSET_MASS_KG, static_wheel_load_N
+from track_service.physics.parameters import (
+    PAPER_KLINGEL_WAVELENGTH_M,
+    ContactParameters,
+    klingel_wavelength_m,
+)
 
 WHEELSET_YAW_INERTIA_KGM2 = 989.0
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from track_service.irregularities import LeadIn, harmonic_vertical
-from track_service.model import TrackModel
+from track_service.physics.irregularities import LeadIn, harmonic_vertical
+from track_service.physics.model import TrackModel
 
 
 def test_lead_in_ramps_from_zero_to_the_full_irregularity_with_consistent_derivatives() -> None:

@@ -14,8 +14,8 @@ import pytest
 
 pytest.importorskip("libcosimpy")
 
-from orchestrator.compare import trace_from_recording
-from orchestrator.libcosim_master import run_libcosim
+from orchestrator.analysis.compare import trace_from_recording
+from orchestrator.bench.libcosim_master import run_libcosim
 from orchestrator.run import RunOptions, execute
 
 OVERRIDES = ["run.track_length_m=12"]

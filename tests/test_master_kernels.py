@@ -1,4 +1,4 @@
-"""The master's compiled per-step kernels (orchestrator/native_step.py, master_kernels.c), the one
+"""The master's compiled per-step kernels (orchestrator/cosim/native_step.py, master_kernels.c), the one
 implementation of the FMU step: what each scheme must give (a moving, coupled trajectory with a
 real interface residual; the iterative scheme converged within its tolerance), the same dynamics
 from the FMI 3 and FMI 2 builds, the FMU's own error message, the same recording over Zenoh as
@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator import native, native_step
-from orchestrator.coupling import CoSimulation, InProcessContact
-from orchestrator.equilibrium import static_equilibrium
+from orchestrator.cosim import native, native_step
+from orchestrator.cosim.coupling import CoSimulation, InProcessContact
+from orchestrator.cosim.equilibrium import static_equilibrium
 from orchestrator.errors import CommandError
 from orchestrator.run import wheelset_positions_m
 from orchestrator.scenario import load_scenario
-from track_service.model import TrackModel
+from track_service.physics.model import TrackModel
 from vehicle_fmu.runtime import VehicleFMU
 
 STEPS = 120  # 1.2 s: through the lead-in onto the irregularity, both contact states seen

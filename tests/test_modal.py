@@ -177,9 +177,9 @@ def test_modal_bad_parameter_is_a_clear_error() -> None:
 
 
 def test_on_track_contact_removes_rigid_modes_and_sets_wheelset_bounce() -> None:
-    from orchestrator.modal_command import on_track_stiffness, static_wheel_load_N
-    from track_service.hertz import linearised_normal_stiffness
-    from track_service.parameters import ContactParameters
+    from orchestrator.analysis.modal_command import on_track_stiffness, static_wheel_load_N
+    from track_service.physics.hertz import linearised_normal_stiffness
+    from track_service.physics.parameters import ContactParameters
 
     M, C, K = fmu_matrices()
     K_track, info = on_track_stiffness(M, K, 9.81)
@@ -217,7 +217,7 @@ def test_modal_on_track_json_reports_both_analyses() -> None:
 def test_the_numpy_eigensolver_agrees_with_scipys(vehicle_matrices) -> None:
     """modal_analysis solves K φ = λ M φ in numpy (no scipy.linalg import at a run's start-up):
     the eigenvalues of scipy.linalg.eigh to round-off, mass-normalised, free and on track."""
-    from orchestrator.modal_command import on_track_stiffness
+    from orchestrator.analysis.modal_command import on_track_stiffness
     from vehicle_fmu.modal import generalized_eigh
 
     M, _, K = vehicle_matrices

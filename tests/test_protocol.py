@@ -1,4 +1,4 @@
-"""Round trips and rejection of every kind of bad message for track_service.protocol."""
+"""Round trips and rejection of every kind of bad message for track_service.transport.protocol."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from track_service import protocol as p
 from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, ContactResult
+from track_service.transport import protocol as p
 
 RUN = "run-a"
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"

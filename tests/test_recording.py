@@ -22,7 +22,7 @@ from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
 from scipy.spatial.transform import Rotation
 from synthetic import STATIC_WHEEL_LOAD_N, synthetic_step
 
-from orchestrator.indices import IndexCalculator
+from orchestrator.analysis.indices import IndexCalculator
 from orchestrator.recording import Recorder, RecordingError, cdr, read_json_metadata, read_recording, recover
 from orchestrator.recording.scene import DEFAULT_GEOMETRY, FRAME_NAMES
 from orchestrator.recording.topics import WHEEL_FIELDS
@@ -282,11 +282,11 @@ def test_frames_follow_the_dofs(recorded: tuple[Path, int]) -> None:
 
 
 def test_the_scene_at_static_equilibrium_shows_wheels_on_rails_and_no_body_intersects() -> None:
-    from orchestrator.coupling import InProcessContact
-    from orchestrator.equilibrium import static_equilibrium
+    from orchestrator.cosim.coupling import InProcessContact
+    from orchestrator.cosim.equilibrium import static_equilibrium
     from orchestrator.run import wheelset_positions_m
     from orchestrator.scenario import load_scenario
-    from track_service.model import TrackModel
+    from track_service.physics.model import TrackModel
     from vehicle_fmu.build import build_fmu
     from vehicle_fmu.runtime import VehicleFMU
 
@@ -400,7 +400,7 @@ CHILD = textwrap.dedent("""
     import numpy as np
     sys.path.insert(0, sys.argv[2])
     from synthetic import synthetic_step
-    from orchestrator.indices import IndexCalculator
+    from orchestrator.analysis.indices import IndexCalculator
     from orchestrator.recording import Recorder
 
     calc = IndexCalculator(1e-3, 20.0, np.full((4, 2), 95_000.0))

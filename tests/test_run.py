@@ -69,7 +69,7 @@ def test_run_over_in_process_zenoh_records_every_topic_every_step(tmp_path: Path
 
 def test_a_monolithic_run_is_recorded_like_a_cosimulation_and_agrees_with_it(tmp_path: Path) -> None:
     """`run.coupling=monolithic` through `railcosim run` (what `railcosim bench` compares against)."""
-    from orchestrator.compare import relative_errors, trace_from_recording
+    from orchestrator.analysis.compare import relative_errors, trace_from_recording
 
     overrides = ["run.track_length_m=20"]
     mono = execute(
@@ -211,9 +211,9 @@ def _free_port() -> int:
 
 @pytest.mark.integration
 def test_run_stops_when_the_track_service_stops_answering(tmp_path: Path) -> None:
-    from track_service.model import TrackModel
-    from track_service.service import TrackService
-    from track_service.zenoh_config import build_config, open_session
+    from track_service.physics.model import TrackModel
+    from track_service.transport.service import TrackService
+    from track_service.transport.zenoh_config import build_config, open_session
 
     stop_after, released = 150, threading.Event()
 
@@ -329,7 +329,7 @@ def test_another_fmu_with_the_interface_runs(tmp_path: Path, fmu3_path: Path) ->
 
 
 def test_plugin_network_serves_exactly_the_direct_model(railcosim_network) -> None:
-    from track_service.model import TrackModel
+    from track_service.physics.model import TrackModel
 
     config = load_scenario("mode4-bogie-roll").track_config()
     client = railcosim_network.client("plugin-check", config)
@@ -385,7 +385,7 @@ def test_a_run_failing_in_its_set_up_leaves_no_file_and_no_recorder_process(tmp_
 
 def test_a_users_observer_is_told_of_every_recorded_step(tmp_path: Path) -> None:
     """RunOptions(observers=[...]): the README's own-observer example, against the recording."""
-    from orchestrator.coupling import StepRecord
+    from orchestrator.cosim.coupling import StepRecord
     from vehicle_fmu.variables import OUTPUT_NAMES
 
     class CarbodyAcceleration:

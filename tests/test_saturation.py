@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from track_service.saturation import factor, factor_slope, saturate, utilisation
+from track_service.physics.saturation import factor, factor_slope, saturate, utilisation
 
 
 def test_linear_for_small_creepage() -> None:

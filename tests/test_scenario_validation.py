@@ -9,11 +9,11 @@ import sys
 import pytest
 
 from orchestrator.scenario import ScenarioError, load_scenario, validate
-from orchestrator.sweep_file import SweepError, parse_sweep
+from orchestrator.sweep.file import SweepError, parse_sweep
 from track_service import schema
-from track_service.model import TrackModel
-from track_service.parameters import ContactParameters
-from track_service.validation import check_configure
+from track_service.physics.model import TrackModel
+from track_service.physics.parameters import ContactParameters
+from track_service.physics.validation import check_configure
 
 DOCUMENTS = ("scenario.schema.json", "sweep.schema.json", "configure.schema.json")
 

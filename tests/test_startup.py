@@ -16,7 +16,7 @@ REPO = Path(__file__).resolve().parents[1]
 _SCRIPT = """
 import json, sys
 from pathlib import Path
-from orchestrator import bench
+from orchestrator.bench import table as bench
 from orchestrator.run import RunOptions, execute
 
 HEAVY = ("numba", "scipy.linalg", "scipy.optimize", "scipy.special")

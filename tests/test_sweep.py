@@ -14,8 +14,8 @@ import pytest
 
 from orchestrator.errors import CommandError
 from orchestrator.recording import read_json_metadata
-from orchestrator.sweep import SweepOptions, run_sweep
-from orchestrator.sweep_file import SweepError, load_sweep
+from orchestrator.sweep.file import SweepError, load_sweep
+from orchestrator.sweep.runner import SweepOptions, run_sweep
 from vehicle_fmu.variables import DOF_NAMES
 
 WORKERS = 2
@@ -53,7 +53,7 @@ def scheduler() -> Iterator[str]:
     """A 2-worker LocalCluster shared by the tests that pass --scheduler."""
     from distributed import LocalCluster
 
-    from orchestrator.sweep import LOCAL_CLUSTER_QUIET
+    from orchestrator.sweep.runner import LOCAL_CLUSTER_QUIET
 
     with LocalCluster(
         n_workers=WORKERS, threads_per_worker=1, processes=True, **LOCAL_CLUSTER_QUIET
@@ -128,7 +128,7 @@ def test_invalid_grid_fails_before_anything_runs(tmp_path: Path, grid: str, name
 
 
 def test_packaged_sweep_loads_and_every_case_is_valid() -> None:
-    from orchestrator.sweep_file import check_cases, packaged_sweeps
+    from orchestrator.sweep.file import check_cases, packaged_sweeps
 
     assert "paper-speeds" in packaged_sweeps()
     spec = load_sweep("paper-speeds")
@@ -139,7 +139,7 @@ def test_packaged_sweep_loads_and_every_case_is_valid() -> None:
 
 
 def test_resonance_peaks_ignore_wiggles_ends_and_unexcited_dofs() -> None:
-    from orchestrator.sweep_lines import peaks
+    from orchestrator.sweep.lines import peaks
 
     speeds = np.arange(10.0, 80.0, 2.5)
     resonance = 1.0 / np.hypot(1 - (speeds / 32.0) ** 2, 0.15 * speeds / 32.0)  # one at 32 km/h
@@ -267,7 +267,11 @@ SPACING_KMH = 1.0
 
 def predicted_bounce(speeds_kmh: np.ndarray) -> np.ndarray:
     """|car body z| per metre of rail amplitude from the on-track frequency response."""
-    from orchestrator.frequency_response import harmonic_response, on_track_matrices, vertical_rail_input
+    from orchestrator.analysis.frequency_response import (
+        harmonic_response,
+        on_track_matrices,
+        vertical_rail_input,
+    )
     from orchestrator.run import wheelset_positions_m
     from vehicle_fmu.modal import fmu_matrices
 

@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 import zenoh
 
-from track_service import keys
-from track_service import protocol as p
-from track_service.client import TrackClient, TrackServiceError, TrackServiceTimeout
 from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, ContactResult
-from track_service.service import TrackService
-from track_service.zenoh_config import build_config, open_session
+from track_service.transport import keys
+from track_service.transport import protocol as p
+from track_service.transport.client import TrackClient, TrackServiceError, TrackServiceTimeout
+from track_service.transport.service import TrackService
+from track_service.transport.zenoh_config import build_config, open_session
 
 pytestmark = pytest.mark.integration
 
@@ -55,7 +55,9 @@ class FakeModel:
 
 
 def real_model() -> Any:
-    return pytest.importorskip("track_service.model", reason="track_service.model not written yet")
+    return pytest.importorskip(
+        "track_service.physics.model", reason="track_service.physics.model not written yet"
+    )
 
 
 def model_config(speed_mps: float = 8.33, amplitude_m: float = 0.01) -> dict[str, Any]:
@@ -137,7 +139,7 @@ def session() -> Iterator[zenoh.Session]:
 
 @pytest.fixture(params=[0.0, 0.02], ids=["on-zenohs-thread", "busy-waiting"])
 def fake_service(session: zenoh.Session, request: pytest.FixtureRequest) -> Iterator[TrackService]:
-    """Both ways a service takes requests answer alike (track_service/inbox.py)."""
+    """Both ways a service takes requests answer alike (track_service/transport/inbox.py)."""
     with TrackService(session, None, model_factory=FakeModel, busy_wait_s=request.param) as service:
         yield service
 

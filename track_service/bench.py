@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from track_service.model import TrackModel
+from track_service.physics.model import TrackModel
 
 HARMONIC: dict[str, Any] = {
     "speed_mps": 30.0,
@@ -68,7 +68,7 @@ def _on_the_rails(config: dict[str, Any]) -> tuple[TrackModel, np.ndarray, np.nd
 def warm_up_ms() -> float:
     """ms of `model.warm_up()` as the first call in this process: compiles every per-step kernel,
     or loads them from numba's on-disk cache."""
-    from track_service.model import warm_up
+    from track_service.physics.model import warm_up
 
     return warm_up() * 1e3
 
@@ -91,7 +91,7 @@ def contact_kernel_us(config: dict[str, Any] | None = None) -> tuple[float, floa
 
 def reply_encode_us() -> tuple[float, float]:
     """µs of encoding a `TrackModel.evaluate` result as the service's contact reply."""
-    from track_service.protocol import ContactReplyEncoder
+    from track_service.transport.protocol import ContactReplyEncoder
 
     model, q, qd = _on_the_rails(HARMONIC)
     result, encoder = model.evaluate(0, 1.0, 1.001, q, qd), ContactReplyEncoder("bench")

@@ -14,10 +14,10 @@ from types import FrameType
 
 import zenoh
 
-from track_service import keys
-from track_service.inbox import DEFAULT_BUSY_WAIT_S
-from track_service.service import TrackService
-from track_service.zenoh_config import (
+from track_service.transport import keys
+from track_service.transport.inbox import DEFAULT_BUSY_WAIT_S
+from track_service.transport.service import TrackService
+from track_service.transport.zenoh_config import (
     DEFAULT_ENDPOINT,
     ZenohConfigError,
     add_zenoh_arguments,

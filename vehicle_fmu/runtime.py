@@ -347,7 +347,7 @@ class VehicleFMU:
             self._last = ctypes.c_double()
 
     def raw_calls(self) -> RawCalls:
-        """What compiled code needs to make the per-step calls itself (orchestrator/native_step.py):
+        """What compiled code needs to make the per-step calls itself (orchestrator/cosim/native_step.py):
         the same entry points, instance and buffers `set_inputs`, `do_step` and `outputs` use."""
 
         def address(f: Any) -> int:

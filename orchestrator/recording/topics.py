@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from orchestrator.indices import LIMIT_NAMES, N_VALUES, SIDES, SPERLING_CHANNELS, VALUE_PATHS
+from orchestrator.analysis.indices import LIMIT_NAMES, N_VALUES, SIDES, SPERLING_CHANNELS, VALUE_PATHS
 from orchestrator.recording import cdr
 from orchestrator.recording.cdr import ConstString, FixedSequence, Struct
 from orchestrator.recording.scene import FRAME_NAMES, N_FRAME_VALUES, WORLD, frame_value_index

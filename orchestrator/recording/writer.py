@@ -26,7 +26,7 @@ import orjson
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from foxglove.messages import SceneUpdate
 
-from orchestrator.indices import IndexCalculator
+from orchestrator.analysis.indices import IndexCalculator
 from orchestrator.recording import cdr
 from orchestrator.recording.scene import (
     DEFAULT_GEOMETRY,

@@ -1,0 +1,133 @@
+"""Run a scenario in-process (no Zenoh, no recording) and compare couplings with the reference.
+
+Used by the accuracy tests and by `railcosim bench` for its max-error column. The error of a
+signal is max |x − x_ref| over the common time points divided by the reference's response
+amplitude, max |x_ref − x_ref(0)| (the run starts in static equilibrium).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from orchestrator.cosim.coupling import StepRecord
+from orchestrator.run import RunOptions, execute
+from orchestrator.scenario import Scenario, load_scenario
+from vehicle_fmu import variables as v
+
+# the signals the coupling is judged on: name -> DOF indices (normal forces handled apart)
+SIGNALS: dict[str, tuple[int, ...]] = {
+    "carbody.z": (0,),
+    "carbody.pitch": (2,),
+    "carbody.roll": (1,),
+    "wheelset.y": (10, 14, 18, 22),
+}
+MIN_AMPLITUDE = {
+    "carbody.z": 1e-7,
+    "carbody.pitch": 1e-8,
+    "carbody.roll": 1e-8,
+    "wheelset.y": 1e-7,
+    "normal_force": 1.0,
+}
+
+
+@dataclass
+class Trace:
+    time_ns: np.ndarray  # (n,)
+    displacement: np.ndarray  # (n, 25)
+    normal_force_N: np.ndarray  # (n, 4, 2)
+    status: str = "completed"  # or "diverged"
+
+
+class TraceObserver:
+    """Collects a run's displacements and normal forces, step by step (a run observer)."""
+
+    def __init__(self) -> None:
+        self.time_ns: list[int] = []
+        self.displacement: list[np.ndarray] = []
+        self.normal_force_N: list[np.ndarray] = []
+
+    def step_finished(self, record: StepRecord) -> None:
+        self.time_ns.append(record.time_ns)
+        self.displacement.append(record.outputs[: v.N_DOF].copy())
+        self.normal_force_N.append(np.array(record.contact.normal_force_N))
+
+    def trace(self, status: str) -> Trace:
+        return Trace(
+            np.array(self.time_ns, dtype=np.int64),
+            np.array(self.displacement).reshape(-1, v.N_DOF),
+            np.array(self.normal_force_N).reshape(-1, 4, 2),
+            status,
+        )
+
+
+def simulate(scenario: Scenario) -> Trace:
+    """The scenario's run with its own coupling, the track model called directly, unrecorded:
+    `railcosim run` itself, watched by a TraceObserver."""
+    observer = TraceObserver()
+    result = execute(
+        RunOptions(scenario, record=False, transport="direct", progress=False, observers=[observer])
+    )
+    return observer.trace("completed" if result.ok else "diverged")
+
+
+def trace_from_recording(path: Path, normal_forces: bool = True) -> Trace:
+    """Displacements (and, unless told not to, normal forces) of every step of a recording.
+
+    The one reader of recorded trajectories (the bench, the sweep, the tests), through
+    `read_recording`, and only the topics needed, because a sweep reads every case back."""
+    from orchestrator.recording import read_recording
+    from orchestrator.run import BODIES
+
+    vehicle = [f"/vehicle/{body}" for body in BODIES]
+    contact = [f"/contact/wheelset{w + 1}" for w in range(4)] if normal_forces else []
+    recording = read_recording(path, [*vehicle, *contact])
+    times = recording[vehicle[0]]["log_time_ns"]
+    displacement = np.empty((len(times), v.N_DOF))
+    for i, name in enumerate(v.DOF_NAMES):
+        body, dof = name.split(".")
+        displacement[:, i] = recording[f"/vehicle/{body}"][dof]
+    forces = np.zeros((len(times), 4, 2))
+    for w, topic in enumerate(contact):
+        forces[:, w, 0] = recording[topic]["left.normal_force"]
+        forces[:, w, 1] = recording[topic]["right.normal_force"]
+    return Trace(times - times[0], displacement, forces)
+
+
+def variant(name: str, overrides: Sequence[str] = (), **run: object) -> Scenario:
+    """A packaged scenario with `--set`-style overrides and [run] values."""
+    extra = [f"run.{key}={value!r}".replace("'", '"') for key, value in run.items()]
+    return load_scenario(name, [*overrides, *extra])
+
+
+def relative_errors(trace: Trace, reference: Trace) -> dict[str, float]:
+    """Per signal, max |x − x_ref| / response amplitude of x_ref; inf if the trace diverged."""
+    common, i, j = np.intersect1d(trace.time_ns, reference.time_ns, return_indices=True)
+    # a trace that stopped early (diverged) or shares too few time points with the reference
+    complete = (
+        trace.status == "completed"
+        and len(common) >= 10
+        and trace.time_ns[-1] >= reference.time_ns[-1] - (trace.time_ns[1] - trace.time_ns[0])
+    )
+    out: dict[str, float] = {}
+    for name, dofs in SIGNALS.items():
+        ref = reference.displacement[:, dofs]
+        amplitude = float(np.abs(ref - ref[0]).max())
+        if amplitude < MIN_AMPLITUDE[name]:
+            continue  # not excited by this scenario
+        if not complete:
+            out[name] = float("inf")
+            continue
+        err = float(np.abs(trace.displacement[i][:, dofs] - ref[j]).max())
+        out[name] = err / amplitude
+    ref_n = reference.normal_force_N
+    amplitude = float(np.abs(ref_n - ref_n[0]).max())
+    if amplitude >= MIN_AMPLITUDE["normal_force"]:
+        if not complete:
+            out["normal_force"] = float("inf")
+        else:
+            out["normal_force"] = float(np.abs(trace.normal_force_N[i] - ref_n[j]).max()) / amplitude
+    return out

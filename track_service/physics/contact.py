@@ -1,0 +1,619 @@
+"""Wheel–rail contact of the four wheelsets: normal and creep forces, generalised forces on each
+wheelset's (z, y, roll, yaw) and their analytic Jacobians; and the rail offsets the forces are
+measured against. One compiled (numba) loop over the 8 wheels, no root finding in the hot path.
+Decisions, with the numbers they lead to: docs/contact.md.
+
+Axes and signs (DESIGN.md, ROS REP 103): x forward (direction of travel), y left, z up; roll about
+x (positive lifts the left side), yaw about z. Wheelset DOFs (z, y, φ, ψ); side s = +1 left wheel
+(at y = +b0), s = −1 right wheel. Displacement 0 is a wheelset that just touches the undisturbed
+rails with zero penetration (gravity acts in the vehicle FMU, so static equilibrium is at negative z).
+
+Rail offsets r = (z_o, y_o, φ_o, ψ_o) of a wheelset at track position x, from the rails' vertical
+z_L, z_R and lateral y_L, y_R offsets (irregularities.py) and b0, r0, λ:
+
+    φ_o = (z_L − z_R) / (2 b0)                 cross-level angle
+    z_o = (z_L + z_R)/2 − λ (y_L − y_R)/2      mean rail height; a wider gauge lets the cone sink
+    y_o = (y_L + y_R)/2 − r0 φ_o               alignment; a wheelset rolled with the track about
+                                               the rail top has its centre r0 φ_o lower-side
+    ψ_o = d/dx (y_L + y_R)/2                   track direction
+
+i.e. r is the pose of a wheelset that touches both rails with zero penetration, centred and
+aligned with the track. The rates are ṙ = V dr/dx. With Δq = q − r, Δq̇ = q̇ − ṙ, every force
+below depends on (Δq, Δq̇) only — except through the absolute yaw rate ψ̇ = Δψ̇ + ψ̇_o in the
+longitudinal creepage (−s b0 ψ̇/V) and in the spin (ψ̇/V): following a curved alignment
+(ψ̇_o = V d²y/dx²) really does make the outer wheel roll further, so that curving creep cannot be
+written in relative terms. (Folding the gauge into z_o adds an O(λ²) term V λ sinγ0 g'/2 to ξ_y;
+accepted.) An FMU linearising in relative motion thus misses only the change of ψ̇_o within a step.
+
+Geometry (linearised about the nominal contact, conical tread of slope λ = tan γ0, contact
+point on the wheel at (0, s b0, −r0) from the wheelset centre, fixed on the rail's nominal
+contact line — the rail head is a knife edge for the kinematics, its crown radius enters the
+Hertz curvature only):
+
+    penetration along the normal (δ > 0 in contact)
+      δ_s = s sinγ0 (Δy + r0 Δφ) − cosγ0 (Δz + s b0 Δφ) + cosγ0 (Δy Δφ + (r0 + λ b0) Δφ²/2)
+    The quadratic terms are the exact second-order geometry of a cone on a knife edge (the
+    normals turn with the roll); under the static loads they give the gravitational stiffness.
+    rolling radius  r_s = r0 + s λ (Δy + r0 Δφ) + common part (a free-rolling wheelset spins at
+    V over the mean radius, so the common part, e.g. from the gauge, makes no creep).
+    contact frame   normal n_s = (0, −s sinγ0, cosγ0) (force of the rail on the wheel points
+    up and towards the track centre), lateral tangent t_s = (0, cosγ0, s sinγ0), and x.
+
+Creepages (wheel material velocity minus rail material velocity at the contact, over V; §3.1):
+
+    ξ_x = −s λ (Δy + r0 Δφ)/r0 − s b0 ψ̇/V
+    ξ_y = [cosγ0 (Δẏ + r0 Δφ̇ − V Δψ) + s sinγ0 (Δż + s b0 Δφ̇)] / V
+    φ   = cosγ0 ψ̇/V − s sinγ0/r0                                     [1/m]
+
+The contact point's lateral velocity is Δẏ + r0 Δφ̇, the same point whose lateral position sets
+the rolling radius, so Klingel's relation holds exactly for the contact points: λ is the
+model's equivalent conicity and its kinematic wavelength is 2π √(r0 b0/λ).
+
+Forces on the wheel: N = C_H ⟨δ⟩^1.5 (+ c_n δ̇, never pulling; N = 0 and `in_contact` False when
+δ ≤ 0), Kalker linear F_x = −f11 ξ_x, F_y = −f22 ξ_y − f23 φ, M_z = f23 ξ_y − f33 φ (f_ij from
+the Hertz ellipse: f11, f22 ∝ δ, f23 ∝ δ^1.5, f33 ∝ δ²), then Shen–Hedrick–Elkins saturation
+of the resultant with the same factor on M_z (saturation.py). A positive lateral creepage gives
+a negative lateral force on the wheel (it opposes the slip); the creep power F_x ξ_x + F_y ξ_y
++ M_z φ is never positive. At speed 0, or with μ = 0, there are no tangential forces.
+
+Generalised forces on the wheelset: virtual power of the force F = F_x x + F_y t_s + N n_s and
+moment M_z n_s acting at the contact point,
+
+    Q = −N ∂δ/∂q + F_x (0, 0, 0, −s b0) + F_y (s sinγ0, cosγ0, r0 cosγ0 + b0 sinγ0, 0)
+        + M_z (0, 0, 0, cosγ0)
+
+(forces in N, moments in N m), summed over the two wheels. The same kinematics give the creepage,
+so the creep forces only dissipate and the normal force is conservative (its stiffness is
+symmetric).
+
+Jacobians: stiffness_jacobian[w, i, j] = ∂Q_i/∂q_j and damping_jacobian[w, i, j] = ∂Q_i/∂q̇_j of
+wheelset w at fixed time (fixed rail), i.e. plain derivatives — a restoring contact has
+∂Q_z/∂z < 0, and the FMU's effective stiffness is K − stiffness_jacobian. They equal the
+derivatives with respect to Δq, Δq̇. Analytic, including the saturation and the δ-dependence of
+the creep coefficients; one-sided (zero) outside contact.
+
+Spin moment: scaled by the same saturation factor as the forces (see saturation.py).
+Defaults and sources: parameters.py. Neglected: yaw's effect on the contact geometry
+(gravitational yaw stiffness, contact point shift), the wheelset spin perturbation (no spin DOF),
+the migration of the contact point across the rail crown (raises the conicity of a real cone on
+a 0.3 m crown by λR/b0 ≈ 1.6 %; here λ is the equivalent conicity) and flange contact.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from track_service.physics._jit import kernel
+from track_service.physics.hertz import shape_for
+from track_service.physics.irregularities import RailGeometry
+from track_service.physics.kalker import kalker_coefficients
+from track_service.physics.parameters import ContactParameters
+from track_service.result import BUFFER_SIZE, FIELD_SLICES
+
+_TINY = 1e-300  # floor of divisors that vanish out of contact
+
+# Output buffer of the kernels: float64, the array fields of ContactResult in ARRAY_FIELDS order,
+# i.e. the contact reply's body on the wire; the kernels index it with the offsets below, which
+# live here so that their compiled, cached code changes with them (checked against result.py).
+_PER_WHEEL = (
+    "normal_force_N",
+    "longitudinal_force_N",
+    "lateral_force_N",
+    "spin_moment_Nm",
+    "creepage_longitudinal",
+    "creepage_lateral",
+    "creepage_spin_per_m",
+    "semi_axis_a_m",
+    "semi_axis_b_m",
+    "saturation",
+    "in_contact",
+)  # (4, 2) each, field k at 8 k
+_N, _FX, _FY, _MZ, _XI_X, _XI_Y, _SPIN, _A, _B, _SAT, _IN = range(11)
+_GF, _SJ, _DJ = 88, 104, 168  # generalized_force (4, 4), stiffness_ and damping_jacobian (4, 4, 4)
+_IRR, _OFF, _RATE, _END = 232, 248, 264, 280  # irregularity_m (4, 2, 2), rail_offset, rail_rate (4, 4)
+_LAYOUT = [(name, slice(8 * k, 8 * k + 8)) for k, name in enumerate(_PER_WHEEL)] + [
+    ("generalized_force", slice(_GF, _SJ)),
+    ("stiffness_jacobian", slice(_SJ, _DJ)),
+    ("damping_jacobian", slice(_DJ, _IRR)),
+    ("irregularity_m", slice(_IRR, _OFF)),
+    ("rail_offset", slice(_OFF, _RATE)),
+    ("rail_rate", slice(_RATE, _END)),
+]
+if list(FIELD_SLICES.items()) != _LAYOUT or BUFFER_SIZE != _END:
+    raise ImportError(
+        "ContactResult's array layout changed: update the offsets in track_service/physics/contact.py"
+    )
+
+# Constants of one ContactParameters, one float64 array for the kernels.
+_C_H, _A_SQRT, _B_SQRT, _SG, _CG, _LAM, _R0, _B0, _MU, _CN = range(10)
+_LAW = 10  # 27 values: (F_x, F_y, M_z) = Σ_p δ^p L_p (ξ_x, ξ_y, φ), L as (p = 1, 1.5, 2; force; creepage)
+_N_CONSTANTS = _LAW + 27
+
+
+@dataclass(frozen=True)
+class WheelsetContact:
+    """Contact of the four wheelsets: per wheel arrays (4, 2) = (wheelset, side left/right),
+    per wheelset generalised forces (4, 4) and Jacobians (4, 4, 4) (see the module docstring)."""
+
+    normal_force_N: np.ndarray
+    longitudinal_force_N: np.ndarray
+    lateral_force_N: np.ndarray
+    spin_moment_Nm: np.ndarray
+    creepage_longitudinal: np.ndarray
+    creepage_lateral: np.ndarray
+    creepage_spin_per_m: np.ndarray
+    semi_axis_a_m: np.ndarray
+    semi_axis_b_m: np.ndarray
+    saturation: np.ndarray  # |F_tangential| / (μN), 0 … 1 (0 out of contact)
+    in_contact: np.ndarray  # bool
+    penetration_m: np.ndarray  # δ along the normal, negative = gap
+    generalized_force: np.ndarray
+    stiffness_jacobian: np.ndarray
+    damping_jacobian: np.ndarray
+
+
+class ContactModel:
+    """Precomputed constants of one ContactParameters (the Hertz shape, hence a/b and the Kalker
+    coefficients, are load-independent for a conical tread) and the evaluation.
+
+    Implementation: one compiled kernel (`_contact`, numba) loops over the 4 wheelsets × 2
+    wheels with the formulas of the module docstring. The forces' derivatives are first taken
+    with respect to the local variables ℓ = (δ, ξ_x, ξ_y, φ) of each wheel, then mapped: with
+    P_s = −(∂N/∂δ) ∂δ/∂q + T_s ∂F/∂δ per wheel,
+      ∂Q/∂q = Σ_s P_s ⊗ ∂δ/∂q − (ΣN) H + Σ_s T_s (∂F/∂ξ) (∂ξ/∂q),   (likewise ∂/∂q̇)
+    where T_s holds the columns of Q per unit (F_x, F_y, M_z) and H is the Hessian of δ.
+    """
+
+    def __init__(self, params: ContactParameters) -> None:
+        self.params = params
+        shape = shape_for(params)
+        self.hertz = shape
+        self.kalker = kalker_coefficients(shape.a_over_b, params.poisson_ratio)
+        lam, r0, b0 = params.conicity, params.wheel_radius_m, params.contact_half_distance_m
+        gamma = math.atan(lam)
+        sg, cg = math.sin(gamma), math.cos(gamma)
+        self.sin_gamma, self.cos_gamma = sg, cg
+        c_h = shape.stiffness_constant
+        self._c_h = c_h
+        # a, b ∝ √δ and ab = ab_per_m·δ (Hertz), so f11, f22 ∝ δ, f23 ∝ δ^1.5, f33 ∝ δ².
+        a_per_sqrt_m = shape.a_per_cbrt_N * c_h ** (1.0 / 3.0)
+        b_per_sqrt_m = shape.b_per_cbrt_N * c_h ** (1.0 / 3.0)
+        ab = a_per_sqrt_m * b_per_sqrt_m
+        g = params.shear_modulus_Pa * params.creep_scale
+        c = self.kalker
+        k11, k22 = g * ab * float(c.C11), g * ab * float(c.C22)
+        k23, k33 = g * ab**1.5 * float(c.C23), g * ab**2 * float(c.C33)
+        # Linear law (F_x, F_y, M_z) = Σ_p δ^p L_p (ξ_x, ξ_y, φ) for p = 1, 1.5, 2 (§2.1 signs).
+        law = np.zeros((3, 3, 3))  # (power, force, creepage)
+        law[0, 0, 0], law[0, 1, 1] = -k11, -k22  # F_x = −f11 ξ_x, F_y = −f22 ξ_y …
+        law[1, 1, 2], law[1, 2, 1] = -k23, k23  # … − f23 φ;  M_z = f23 ξ_y …
+        law[2, 2, 2] = -k33  # … − f33 φ
+        constants = np.zeros(_N_CONSTANTS)
+        constants[:_LAW] = (
+            c_h,
+            a_per_sqrt_m,
+            b_per_sqrt_m,
+            sg,
+            cg,
+            lam,
+            r0,
+            b0,
+            params.friction_coefficient,
+            params.normal_damping_Nspm,
+        )
+        constants[_LAW:] = law.ravel()
+        self._constants = constants
+
+    # ------------------------------------------------------------ geometry
+
+    def penetration_m(self, relative_displacement: np.ndarray) -> np.ndarray:
+        """δ (4, 2) along the contact normal for wheelset displacements relative to the rail."""
+        out = np.empty((4, 2))
+        _penetrations(self._constants, as_state(relative_displacement, "relative_displacement"), out)
+        return out
+
+    def approach_for_normal_force(self, normal_force_N: float) -> float:
+        """δ carrying the normal force N (Hertz, δ = (N/C_H)^(2/3))."""
+        return float((normal_force_N / self._c_h) ** (2.0 / 3.0))
+
+    # ------------------------------------------------------------ forces
+
+    def evaluate(
+        self,
+        relative_displacement: np.ndarray,
+        relative_velocity: np.ndarray,
+        yaw_rate_radps: np.ndarray,
+        speed_mps: float,
+    ) -> WheelsetContact:
+        """Contact of the 4 wheelsets. `relative_displacement`, `relative_velocity`: (4, 4) arrays
+        q − r, q̇ − ṙ in DOF order (z, y, roll, yaw); `yaw_rate_radps`: (4,) absolute ψ̇ (it
+        enters the curving creep); `speed_mps`: V ≥ 0."""
+        yaw = np.ascontiguousarray(yaw_rate_radps, dtype=np.float64)
+        if yaw.shape != (4,):
+            raise ValueError(f"yaw_rate_radps must have shape (4,), got {yaw.shape}")
+        out = np.empty(BUFFER_SIZE)
+        penetration = np.empty((4, 2))
+        in_contact = np.empty((4, 2), dtype=np.bool_)
+        _contact(
+            self._constants,
+            as_state(relative_displacement, "relative_displacement"),
+            as_state(relative_velocity, "relative_velocity"),
+            yaw,
+            float(speed_mps),
+            out,
+            penetration,
+            in_contact,
+        )
+        wheel = out[:_GF].reshape(11, 4, 2)
+        return WheelsetContact(
+            *wheel[:_IN],
+            in_contact,
+            penetration,  # type: ignore[call-arg]
+            out[_GF:_SJ].reshape(4, 4),
+            out[_SJ:_DJ].reshape(4, 4, 4),
+            out[_DJ:_IRR].reshape(4, 4, 4),
+        )
+
+    def evaluate_on_track_into(
+        self,
+        geometry: np.ndarray,
+        speed_mps: float,
+        displacement: np.ndarray,
+        velocity: np.ndarray,
+        out: np.ndarray,
+        in_contact: np.ndarray,
+    ) -> None:
+        """One track-service step: from `geometry` (3, 2, 2, 8), the RailGeometry data under the 4
+        wheelsets at the contact time and then at the end time, the rail offsets and rates, the
+        contact for the absolute wheelset state (4, 4) `displacement`, `velocity`, and the
+        irregularity, rail offsets and rates at the end time, written into `out` (BUFFER_SIZE,), the
+        buffer of ContactResult.from_buffer, and `in_contact` (4, 2) bool. Unchecked: every array
+        must be C-contiguous float64 (bool) of exactly its shape — the kernel indexes blindly."""
+        _on_track(self._constants, geometry, float(speed_mps), displacement, velocity, out, in_contact)
+
+
+def as_state(value: np.ndarray, name: str) -> np.ndarray:
+    """A (4, 4) float64 C array for the kernels (which do not check shapes)."""
+    a = np.ascontiguousarray(value, dtype=np.float64)
+    if a.shape != (4, 4):
+        raise ValueError(f"{name} must have shape (4, 4), got {a.shape}")
+    return a
+
+
+def rail_motion(
+    geometry: RailGeometry, params: ContactParameters, speed_mps: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rail offsets r (n, 4) for the wheelset DOFs (z, y, roll, yaw) at the geometry's n positions
+    and their time rates ṙ = V dr/dx (module docstring)."""
+    data = np.ascontiguousarray(geometry.data, dtype=np.float64)
+    n = data.shape[-1]
+    if data.shape != (3, 2, 2, n):
+        raise ValueError(f"RailGeometry.data must have shape (3, 2, 2, n), got {data.shape}")
+    offset, rate = np.empty((n, 4)), np.empty((n, 4))
+    _rail(
+        params.conicity,
+        params.wheel_radius_m,
+        params.contact_half_distance_m,
+        float(speed_mps),
+        data,
+        0,
+        offset,
+        rate,
+    )
+    return offset, rate
+
+
+# ---------------------------------------------------------------- compiled kernels
+# Plain loops over wheelsets and wheels; small arrays are allocated once per call, not per wheel.
+
+
+@kernel
+def _rail(
+    lam: float,
+    r0: float,
+    b0: float,
+    speed: float,
+    geometry: np.ndarray,
+    first: int,
+    offset: np.ndarray,
+    rate: np.ndarray,
+) -> None:
+    """Rail offsets and rates (module docstring) into `offset`, `rate` (n, 4) from the geometry
+    columns first … first + n − 1."""
+    for w in range(offset.shape[0]):
+        col = first + w
+        for order in range(2):  # the offsets from the values, their x-derivatives from the slopes
+            z_l, z_r = geometry[order, 0, 0, col], geometry[order, 0, 1, col]
+            y_l, y_r = geometry[order, 1, 0, col], geometry[order, 1, 1, col]
+            roll = (z_l - z_r) / (2.0 * b0)
+            dest = offset[w] if order == 0 else rate[w]
+            scale = 1.0 if order == 0 else speed
+            dest[0] = scale * (0.5 * (z_l + z_r) - 0.5 * lam * (y_l - y_r))
+            dest[1] = scale * (0.5 * (y_l + y_r) - r0 * roll)
+            dest[2] = scale * roll
+            # yaw: the slope of the mean alignment; its rate from the curvature
+            dest[3] = scale * 0.5 * (geometry[order + 1, 1, 0, col] + geometry[order + 1, 1, 1, col])
+
+
+@kernel
+def _penetration(c: np.ndarray, q: np.ndarray, s: float) -> float:
+    """δ of the wheel on side s (+1 left, −1 right) for the relative displacement q (4,)."""
+    sg, cg, lam, r0, b0 = c[_SG], c[_CG], c[_LAM], c[_R0], c[_B0]
+    y, phi = q[1], q[2]
+    return (
+        s * sg * (y + r0 * phi)
+        - cg * (q[0] + s * b0 * phi)
+        + cg * (y * phi + 0.5 * (r0 + lam * b0) * phi * phi)
+    )
+
+
+@kernel
+def _penetrations(c: np.ndarray, dq: np.ndarray, out: np.ndarray) -> None:
+    for w in range(4):
+        for side in range(2):
+            out[w, side] = _penetration(c, dq[w], 1.0 - 2.0 * side)
+
+
+@kernel
+def _creep(
+    c: np.ndarray,
+    dp: float,
+    sq: float,
+    active: bool,
+    normal: float,
+    n_delta: float,
+    xi: np.ndarray,
+    law: np.ndarray,
+    law_d: np.ndarray,
+    lin: np.ndarray,
+    lin_d: np.ndarray,
+    forces: np.ndarray,
+    df_d_delta: np.ndarray,
+    df_d_xi: np.ndarray,
+    df_dn: np.ndarray,
+) -> float:
+    """Kalker linear forces and Shen–Hedrick–Elkins saturation (same factor on M_z) of one wheel.
+    Writes F = (F_x, F_y, M_z), ∂F/∂δ (including the load's effect through μN), ∂F/∂ξ (3, 3) and
+    ∂F/∂N at fixed δ (for the normal damping); returns the utilisation |F|/(μN). `law` … `lin_d`
+    are scratch."""
+    # δ, δ^1.5, δ² and their δ-derivatives 1, 1.5 δ^0.5, 2δ (one-sided: 0 out of contact)
+    p1, p15, p2 = dp, dp * sq, dp * dp
+    d1, d15, d2 = 1.0 if active else 0.0, 1.5 * sq, 2.0 * dp
+    for f in range(3):
+        for k in range(3):
+            law[f, k] = (
+                p1 * c[_LAW + 3 * f + k] + p15 * c[_LAW + 9 + 3 * f + k] + p2 * c[_LAW + 18 + 3 * f + k]
+            )  # ∂F_lin/∂ξ
+            law_d[f, k] = (
+                d1 * c[_LAW + 3 * f + k] + d15 * c[_LAW + 9 + 3 * f + k] + d2 * c[_LAW + 18 + 3 * f + k]
+            )  # its δ-derivative
+    for f in range(3):
+        lin[f] = law[f, 0] * xi[0] + law[f, 1] * xi[1] + law[f, 2] * xi[2]
+        lin_d[f] = law_d[f, 0] * xi[0] + law_d[f, 1] * xi[1] + law_d[f, 2] * xi[2]
+    # u = |F_lin|/(μN); ε = g(u)/u and dε/du without branches: w = 3/max(u, 3) is 1 below
+    # u = 3, and turns the polynomials' values at u = 3 into 1/u and −1/u² above (saturation.py).
+    limit = max(c[_MU] * normal, _TINY)
+    resultant = math.hypot(lin[0], lin[1])
+    u = resultant / limit
+    uc = min(u, 3.0)
+    w = 3.0 / max(u, 3.0)
+    eps = ((uc / 27.0 - 1.0 / 3.0) * uc + 1.0) * w
+    slope = (2.0 / 27.0 * uc - 1.0 / 3.0) * (w * w)  # dε/du
+    # du = (F·dF)/(|F| μN) at fixed N, and ∂u/∂N = −u/N
+    h = max(resultant * limit, _TINY)
+    h_x, h_y = lin[0] / h, lin[1] / h
+    du_d_delta = h_x * lin_d[0] + h_y * lin_d[1]
+    du_dn = -u / max(normal, _TINY)
+    for f in range(3):
+        eps_lin = slope * lin[f]  # dε/du · F_lin
+        forces[f] = eps * lin[f]
+        df_dn[f] = du_dn * eps_lin
+        df_d_delta[f] = eps * lin_d[f] + eps_lin * du_d_delta + df_dn[f] * n_delta
+        for k in range(3):
+            df_d_xi[f, k] = eps * law[f, k] + eps_lin * (h_x * law[0, k] + h_y * law[1, k])
+    return min(eps * u, 1.0)
+
+
+@kernel
+def _contact(
+    c: np.ndarray,
+    dq: np.ndarray,
+    dv: np.ndarray,
+    yaw_rate: np.ndarray,
+    speed: float,
+    out: np.ndarray,
+    penetration: np.ndarray,
+    in_contact: np.ndarray,
+) -> None:
+    """The contact of the 4 wheelsets (ContactModel.evaluate) into `out` (BUFFER_SIZE,) up to the
+    damping Jacobian, `penetration` and `in_contact` (4, 2)."""
+    sg, cg, lam, r0, b0 = c[_SG], c[_CG], c[_LAM], c[_R0], c[_B0]
+    c_h, c_n = c[_C_H], c[_CN]
+    rolling = speed > 0.0
+    creep = rolling and c[_MU] > 0.0  # creep theory needs rolling (and friction)
+    inv_v = 1.0 / speed if rolling else 0.0
+    quad = r0 + lam * b0  # Δφ² coefficient (×½) of the penetration
+    # T_s: Q per unit (F_x, F_y, M_z) of each wheel (side, dof, force); the creepages'
+    # gradient (side, creepage, [q, q̇]) has ∂ξ/∂q̇ = T/V (virtual power).
+    t = np.zeros((2, 4, 3))
+    grad = np.zeros((2, 3, 8))
+    for side in range(2):
+        s = 1.0 - 2.0 * side
+        t[side, 3, 0] = -s * b0
+        t[side, 0, 1], t[side, 1, 1], t[side, 2, 1] = s * sg, cg, r0 * cg + b0 * sg
+        t[side, 3, 2] = cg
+        grad[side, 0, 1], grad[side, 0, 2] = -s * lam / r0, -s * lam  # rolling radius
+        grad[side, 1, 3] = -cg  # yaw angle
+        for j in range(4):
+            for f in range(3):
+                grad[side, f, 4 + j] = t[side, j, f] * inv_v
+    wheel = out[:_GF].reshape(11, 4, 2)
+    gen = out[_GF:_SJ].reshape(4, 4)
+    stiffness = out[_SJ:_DJ].reshape(4, 4, 4)
+    damping = out[_DJ:_IRR].reshape(4, 4, 4)
+    jac = np.empty((4, 8))  # ∂Q_i/∂(q_j, q̇_j) of one wheelset
+    t_df = np.empty((4, 3))
+    vectors = np.zeros((4, 4))  # scratch by shape: views cost nothing, allocations do
+    d_dq, p_q, p_v, hv = vectors[0], vectors[1], vectors[2], vectors[3]
+    triples = np.zeros((6, 3))
+    xi, forces, df_d_delta, df_dn, lin, lin_d = (
+        triples[0],
+        triples[1],
+        triples[2],
+        triples[3],
+        triples[4],
+        triples[5],
+    )
+    matrices = np.zeros((3, 3, 3))
+    df_d_xi, law, law_d = matrices[0], matrices[1], matrices[2]
+    for w in range(4):
+        q, v = dq[w], dv[w]
+        jac[:] = 0.0
+        gen[w] = 0.0
+        normal_sum = 0.0
+        hv[0], hv[1], hv[2], hv[3] = 0.0, cg * v[2], cg * (v[1] + quad * v[2]), 0.0  # H q̇
+        for side in range(2):
+            s = 1.0 - 2.0 * side
+            # ---- normal contact: δ, ∂δ/∂q (state-dependent through the quadratic terms), N
+            delta = _penetration(c, q, s)
+            d_dq[0], d_dq[1] = -cg, s * sg + cg * q[2]
+            d_dq[2], d_dq[3] = s * (sg * r0 - cg * b0) + cg * (q[1] + quad * q[2]), 0.0
+            dp = max(delta, 0.0)
+            sq = math.sqrt(dp)
+            normal = c_h * dp * sq
+            n_delta = 1.5 * c_h * sq  # dN/dδ (0 out of contact)
+            n_rate = 0.0  # dN/dδ̇
+            active = delta > 0.0
+            if c_n > 0.0:
+                if active:
+                    normal += c_n * (d_dq[0] * v[0] + d_dq[1] * v[1] + d_dq[2] * v[2])  # + c_n δ̇
+                active = normal > 0.0  # the damper never pulls
+                if active:
+                    n_rate = c_n
+                else:  # no patch without load
+                    normal, n_delta, dp, sq = 0.0, 0.0, 0.0, 0.0
+            # ---- creepages (§3.1); the absolute yaw rate enters ξ_x and φ
+            for k in range(3):
+                if rolling:
+                    acc = 0.0
+                    for j in range(4):
+                        acc += grad[side, k, j] * q[j]
+                    for j in range(3):
+                        acc += grad[side, k, 4 + j] * v[j]
+                    xi[k] = acc + grad[side, k, 7] * yaw_rate[w]
+                else:
+                    xi[k] = 0.0
+            if rolling:
+                xi[2] += -s * sg / r0
+            # ---- creep forces
+            saturation = 0.0
+            if creep:
+                saturation = _creep(
+                    c,
+                    dp,
+                    sq,
+                    active,
+                    normal,
+                    n_delta,
+                    xi,
+                    law,
+                    law_d,
+                    lin,
+                    lin_d,
+                    forces,
+                    df_d_delta,
+                    df_d_xi,
+                    df_dn,
+                )
+            # ---- generalised forces; P_s for δ and δ̇
+            for i in range(4):
+                q_f = 0.0
+                p_f = 0.0
+                v_f = 0.0
+                for f in range(3):
+                    q_f += t[side, i, f] * forces[f]
+                    p_f += t[side, i, f] * df_d_delta[f]
+                    v_f += t[side, i, f] * df_dn[f]
+                gen[w, i] += q_f - normal * d_dq[i]
+                p_q[i] = -n_delta * d_dq[i] + p_f
+                p_v[i] = -n_rate * d_dq[i] + v_f * n_rate
+            # ---- Jacobians: the creep forces through ξ, then through δ (and δ̇)
+            if creep:
+                for i in range(4):
+                    for k in range(3):
+                        t_df[i, k] = (
+                            t[side, i, 0] * df_d_xi[0, k]
+                            + t[side, i, 1] * df_d_xi[1, k]
+                            + t[side, i, 2] * df_d_xi[2, k]
+                        )
+                    for j in range(8):
+                        jac[i, j] += (
+                            t_df[i, 0] * grad[side, 0, j]
+                            + t_df[i, 1] * grad[side, 1, j]
+                            + t_df[i, 2] * grad[side, 2, j]
+                        )
+            for i in range(4):
+                for j in range(4):
+                    jac[i, j] += p_q[i] * d_dq[j]
+                    if c_n > 0.0:  # δ̇ = ∂δ/∂q·q̇ also depends on q through the Hessian
+                        jac[i, 4 + j] += p_v[i] * d_dq[j]
+                        jac[i, j] += p_v[i] * hv[j]
+            normal_sum += normal
+            # ---- per wheel results
+            wheel[_N, w, side] = normal
+            wheel[_FX, w, side], wheel[_FY, w, side], wheel[_MZ, w, side] = forces[0], forces[1], forces[2]
+            wheel[_XI_X, w, side], wheel[_XI_Y, w, side], wheel[_SPIN, w, side] = xi[0], xi[1], xi[2]
+            wheel[_A, w, side], wheel[_B, w, side] = c[_A_SQRT] * sq, c[_B_SQRT] * sq
+            wheel[_SAT, w, side] = saturation
+            wheel[_IN, w, side] = 1.0 if active else 0.0
+            in_contact[w, side] = active
+            penetration[w, side] = delta
+        # −(ΣN) H: the normals turn with the roll
+        jac[1, 2] -= normal_sum * cg
+        jac[2, 1] -= normal_sum * cg
+        jac[2, 2] -= normal_sum * cg * quad
+        for i in range(4):
+            for j in range(4):
+                stiffness[w, i, j] = jac[i, j]
+                damping[w, i, j] = jac[i, 4 + j]
+
+
+@kernel
+def _on_track(
+    c: np.ndarray,
+    geometry: np.ndarray,
+    speed: float,
+    q: np.ndarray,
+    qd: np.ndarray,
+    out: np.ndarray,
+    in_contact: np.ndarray,
+) -> None:
+    """ContactModel.evaluate_on_track: rail at geometry columns 0–3 (contact time), 4–7 (end)."""
+    work = np.empty((5, 4, 4))
+    rail, rail_rate, dq, dv = work[0], work[1], work[2], work[3]
+    yaw_rate, penetration = work[4, 0], work[4, 1:3].reshape(4, 2)
+    _rail(c[_LAM], c[_R0], c[_B0], speed, geometry, 0, rail, rail_rate)
+    for w in range(4):
+        for j in range(4):
+            dq[w, j] = q[w, j] - rail[w, j]
+            dv[w, j] = qd[w, j] - rail_rate[w, j]
+        yaw_rate[w] = qd[w, 3]  # absolute: it enters the curving creep
+    _contact(c, dq, dv, yaw_rate, speed, out, penetration, in_contact)
+    irregularity = out[_IRR:_OFF].reshape(4, 2, 2)  # [wheelset, side, (vertical, lateral)]
+    for w in range(4):
+        for side in range(2):
+            for d in range(2):
+                irregularity[w, side, d] = geometry[0, d, side, w]
+    _rail(
+        c[_LAM],
+        c[_R0],
+        c[_B0],
+        speed,
+        geometry,
+        4,
+        out[_OFF:_RATE].reshape(4, 4),
+        out[_RATE:_END].reshape(4, 4),
+    )

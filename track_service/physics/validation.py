@@ -1,0 +1,92 @@
+"""The checks of a configure payload: its schema, then the rules between keys.
+
+`check_configure` is the one check of everything `TrackModel.from_config` takes: the payload
+against schemas/configure.schema.json (every key's type, bound, allowed values and the caps, e.g.
+``track.vertical.wavelength_m must be > 0, got -1``; track_service/schema.py), then the few rules
+between keys that JSON Schema cannot state with the defaults in mind. `check_contact` is the same
+for ContactParameters built in Python. `number` checks a Python argument that no schema describes.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Mapping
+from typing import Any
+
+SCHEMA = "configure.schema.json"
+
+
+def check_configure(config: Any) -> dict[str, Any]:
+    """`config` checked (schema, then the rules between keys), as a new dict; raises ValueError
+    naming the first bad key."""
+    from track_service.physics.parameters import ContactParameters
+    from track_service.schema import resolve
+
+    resolved: dict[str, Any] = resolve(config, SCHEMA)
+    contact = {name: getattr(ContactParameters, name) for name in ContactParameters.__dataclass_fields__}
+    contact_rules({**contact, **(resolved.get("contact") or {})}, "contact")
+    track = resolved.get("track") or {}
+    stochastic = track.get("stochastic", [])
+    if isinstance(stochastic, Mapping):
+        stochastic_rules(stochastic, "track.stochastic")
+    else:
+        for i, item in enumerate(stochastic):
+            stochastic_rules(item, f"track.stochastic[{i}]")
+    return resolved
+
+
+def check_contact(values: Mapping[str, Any], path: str = "contact") -> None:
+    """Every ContactParameters field in `values` checked as the configure payload's `contact`."""
+    from track_service.schema import check, document
+
+    check(values, document(SCHEMA)["properties"]["contact"], path)
+    contact_rules(values, path)
+
+
+def contact_rules(values: Mapping[str, Any], path: str) -> None:
+    """The rules between the (schema-checked, complete) contact keys."""
+    r_wy, r_rail = values["wheel_transverse_radius_m"], values["rail_crown_radius_m"]
+    # Hertz needs a positive lateral curvature sum: a concave tread must be flatter than the rail.
+    if 1.0 / r_wy + 1.0 / r_rail <= 0.0:
+        raise ValueError(
+            f"{path}.wheel_transverse_radius_m = {r_wy!r} with rail_crown_radius_m = {r_rail!r} "
+            "gives conformal (non-Hertzian) contact; a concave tread needs |radius| > "
+            "rail_crown_radius_m"
+        )
+    # The contact points lie on the rail heads, just outside the gauge line (head ≈ 70 mm wide).
+    b0, gauge = values["contact_half_distance_m"], values["gauge_m"]
+    if not gauge / 2.0 <= b0 <= gauge / 2.0 + 0.1:
+        raise ValueError(
+            f"{path}.contact_half_distance_m must lie between gauge_m/2 = {gauge / 2:g} m and "
+            f"gauge_m/2 + 0.1 m, got {b0!r}"
+        )
+
+
+def stochastic_rules(table: Mapping[str, Any], path: str) -> None:
+    """The rules between the keys of one (schema-checked) `track.stochastic` table."""
+    from track_service.physics.irregularities import WAVELENGTH_MAX_M, WAVELENGTH_MIN_M
+
+    if table["spectrum"] == "fra" and "track_class" not in table:
+        raise ValueError(f"{path}.track_class is required for spectrum 'fra' (1 … 6)")
+    if table["spectrum"] != "fra" and "track_class" in table:
+        raise ValueError(f"{path}.track_class applies to spectrum 'fra' only")
+    l_min = table.get("wavelength_min_m", WAVELENGTH_MIN_M)
+    l_max = table.get("wavelength_max_m", WAVELENGTH_MAX_M)
+    if not l_max > l_min:
+        raise ValueError(f"{path}.wavelength_max_m must be > {l_min:g} (wavelength_min_m), got {l_max!r}")
+    dx = table.get("table_dx_m", 0.0)
+    if not dx <= l_min / 4.0:
+        raise ValueError(f"{path}.table_dx_m must be <= {l_min / 4.0:g} (wavelength_min_m/4), got {dx!r}")
+
+
+def number(value: Any, name: str, *, ge: float | None = None) -> float:
+    """A Python argument that no schema describes: a finite real number (not bool) >= `ge`."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or math.isnan(value):
+        raise ValueError(f"{name} must be a number, got {type(value).__name__} {value!r}")
+    v = float(value)
+    if math.isinf(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if ge is not None and not v >= ge:
+        raise ValueError(f"{name} must be >= {ge:g}, got {value!r}")
+    return v

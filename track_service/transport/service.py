@@ -1,0 +1,391 @@
+"""The track service: serves contact evaluations for one or many runs over Zenoh.
+
+Exchange (docs/protocol.md): configure once per run with get/queryable on `…/track/configure`;
+then per step, the orchestrator publishes a contact request on `…/track/contact/request` and the
+service publishes the reply (or an error) on `…/track/contact/reply`, then the irregularity on
+`…/track/irregularity`. Pub/sub was measured faster than get/queryable for this lock-step pattern
+(docs/protocol.md, "Why pub/sub"); correlation is the request's step and seq, echoed in the reply.
+
+Every request is checked; anything wrong gets an error reply that says what, and the service
+keeps serving. It never answers with a force it could not compute for exactly the state asked.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import TracebackType
+from typing import Any, Protocol
+
+import numpy as np
+import zenoh
+
+from track_service.result import ARRAY_FIELDS, FIELD_SLICES, ContactResult
+from track_service.transport import keys
+from track_service.transport import protocol as p
+from track_service.transport.inbox import BusyServer, on_delivering_thread
+from track_service.transport.zenoh_config import MatchingFlag, has_matching
+
+log = logging.getLogger(__name__)
+
+# Reliable and never dropped: a lost request or reply would stall the lock-step until timeout.
+CONGESTION = zenoh.CongestionControl.BLOCK
+_IRREGULARITY, _IRREGULARITY_SHAPE = FIELD_SLICES["irregularity_m"], ARRAY_FIELDS["irregularity_m"]
+
+
+class ContactModel(Protocol):
+    def evaluate(
+        self,
+        step: int,
+        time_s: float,
+        end_time_s: float,
+        displacement: np.ndarray,
+        velocity: np.ndarray,
+    ) -> ContactResult: ...
+
+
+ModelFactory = Callable[[Mapping[str, Any]], ContactModel]
+
+
+def default_model_factory(config: Mapping[str, Any]) -> ContactModel:
+    from track_service.physics.model import TrackModel  # lazy: physics is loaded only when configured
+
+    return TrackModel.from_config(config)
+
+
+@dataclass
+class _Run:
+    """What the service knows about one configured run."""
+
+    run_id: str
+    model: ContactModel
+    reply_pub: zenoh.Publisher
+    irregularity_pub: zenoh.Publisher
+    reply_encoder: p.ContactReplyEncoder
+    irregularity_encoder: p.IrregularityEncoder
+    request_reader: p.ContactRequestReader
+    last_step: int | None = None  # last step answered since configure
+    last_time_ns: int = 0
+    last_end_time_ns: int = 0
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    irregularity_watch: MatchingFlag | None = None  # anyone subscribed to the irregularity?
+    in_contact: np.ndarray = field(default_factory=lambda: np.empty((4, 2), dtype=np.bool_))
+
+    def order_error(self, step: int, time_ns: int) -> str | None:
+        """Why a request may not be answered now, or None. See docs/protocol.md, "Step order"."""
+        if self.last_step is None:
+            return None if step == 0 else f"first step after configure must be 0, got {step}"
+        if step == self.last_step:  # iterative coupling re-asks step n with a new state
+            if time_ns != self.last_time_ns:
+                return (
+                    f"repeat of step {step} at time {time_ns} ns, "
+                    f"but step {step} was answered at {self.last_time_ns} ns"
+                )
+            return None
+        if step == self.last_step + 1:
+            if time_ns != self.last_end_time_ns:
+                return (
+                    f"step {step} starts at {time_ns} ns, but step {self.last_step} "
+                    f"ended at {self.last_end_time_ns} ns"
+                )
+            return None
+        return (
+            f"step {step} out of order: last answered step is {self.last_step}, "
+            f"expected {self.last_step + 1} (or {self.last_step} again)"
+        )
+
+    def reply(
+        self, step: int, time_ns: int, end_ns: int, seq: int, displacement: np.ndarray, velocity: np.ndarray
+    ) -> tuple[bytearray, np.ndarray]:
+        """(the reply, the irregularity under the wheelsets) of an in-order request (hold
+        `lock`); raises if the model fails. A model that evaluates into a buffer (TrackModel)
+        writes straight into the reply: no ContactResult is made (docs/protocol.md)."""
+        time_s, end_s = p.ns_to_s(time_ns), p.ns_to_s(end_ns)
+        evaluate_into = getattr(self.model, "evaluate_into", None)
+        if evaluate_into is not None:
+            evaluate_into(time_s, end_s, displacement, velocity, self.reply_encoder.body, self.in_contact)
+            return (
+                self.reply_encoder.seal(step, time_ns, end_ns, seq),
+                self.reply_encoder.body[_IRREGULARITY].reshape(_IRREGULARITY_SHAPE),
+            )
+        result = self.model.evaluate(step, time_s, end_s, displacement, velocity)
+        if result.step != step:
+            raise ValueError(f"model answered step {result.step} for step {step}")
+        return self.reply_encoder.encode(result, time_ns, end_ns, seq), result.irregularity_m
+
+    def answered(
+        self, payload: bytearray, step: int, time_ns: int, end_ns: int, irregularity_m: np.ndarray
+    ) -> None:
+        """Send the reply of a step (hold `lock`): note the step, publish the irregularity to
+        whoever watches, prepare the next step's track."""
+        self.reply_pub.put(payload)
+        self.last_step, self.last_time_ns, self.last_end_time_ns = step, time_ns, end_ns
+        if self.irregularity_watch is not None and self.irregularity_watch.matching:
+            self.irregularity_pub.put(self.irregularity_encoder.encode(step, time_ns, end_ns, irregularity_m))
+        prepare = getattr(self.model, "prepare", None)
+        if prepare is not None:  # the next step, of the same length, while the vehicle steps
+            try:
+                prepare(p.ns_to_s(end_ns), p.ns_to_s(2 * end_ns - time_ns))
+            except Exception:  # only a guess: the next request computes its own track
+                log.debug("preparing the step after %d failed", step, exc_info=True)
+
+
+def _echo(data: bytes) -> tuple[int, int, int, int]:
+    """Step, times and seq of a request whose header is readable, so its error can be matched."""
+    if len(data) >= p.HEADER_SIZE:
+        magic, version, _, _, step, time_ns, end_ns, seq, _ = p.HEADER.unpack_from(data)
+        if magic == p.MAGIC and version == p.VERSION:
+            return step, time_ns, end_ns, seq
+    return 0, 0, 0, 0
+
+
+class TrackService:
+    """Serve `run_ids` (None: any run id) on `session` until `close()`.
+
+    Runs inside the caller's process when given the caller's session, or alone in its own
+    process (`python -m track_service`). `busy_wait_s` > 0: requests are taken by a thread that
+    busy-waits that long after each one (for orchestrators in other processes: lower latency,
+    track_service/transport/inbox.py); 0: the delivering thread answers them (for one in this process:
+    inside its own `put`, `inbox.on_delivering_thread`).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        run_ids: list[str] | None = None,
+        *,
+        model_factory: ModelFactory = default_model_factory,
+        match_timeout_s: float = 1.0,
+        busy_wait_s: float = 0.0,
+    ) -> None:
+        if run_ids is not None and not run_ids:
+            raise ValueError("run_ids is empty: pass None to serve any run id")
+        self._session = session
+        self._model_factory = model_factory
+        self._match_timeout_s = match_timeout_s
+        self._runs: dict[str, _Run] = {}
+        self._by_request_key: dict[str, _Run] = {}  # a run's request key -> the run (per-step lookup)
+        self._lock = threading.Lock()
+        self._closed = False
+        self.patterns = (
+            [keys.ANY_RUN] if run_ids is None else list(dict.fromkeys(map(keys.validate_run_id, run_ids)))
+        )
+        self._declared: list[Any] = []
+        if model_factory is default_model_factory:  # compiled before the token goes up, so that
+            from track_service.physics.model import warm_up  # a client that sees it is answered in time
+
+            warm_up()
+        try:
+            # Subscriber and queryable first, token last: a client that sees the token can send.
+            for run in self.patterns:
+                key = keys.contact_request_key(run)
+                self._declared.append(
+                    BusyServer(session, key, self._on_contact_request, busy_wait_s)
+                    if busy_wait_s > 0
+                    else session.declare_subscriber(key, on_delivering_thread(self._on_contact_request))
+                )
+                self._declared.append(
+                    session.declare_queryable(keys.configure_key(run), self._on_configure, complete=True)
+                )
+            self._tokens = [session.liveliness().declare_token(keys.alive_key(run)) for run in self.patterns]
+        except Exception:
+            self.close()
+            raise
+
+    # ------------------------------------------------------------ life cycle
+
+    @property
+    def configured_runs(self) -> list[str]:
+        with self._lock:
+            return sorted(self._runs)
+
+    def close(self) -> None:
+        """Withdraw the liveliness tokens, then stop serving. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        for token in getattr(self, "_tokens", []):
+            token.undeclare()
+        for entity in self._declared:
+            entity.undeclare()
+        with self._lock:
+            runs, self._runs = list(self._runs.values()), {}
+        for run in runs:
+            self._forget(run)
+
+    def _forget(self, run: _Run) -> None:
+        with self._lock:
+            self._by_request_key = {k: r for k, r in self._by_request_key.items() if r is not run}
+        with run.lock:  # let a request being answered finish first
+            if run.irregularity_watch is not None:
+                run.irregularity_watch.undeclare()
+            run.reply_pub.undeclare()
+            run.irregularity_pub.undeclare()
+
+    def __enter__(self) -> TrackService:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ configure (get/queryable)
+
+    def _on_configure(self, query: zenoh.Query) -> None:
+        with query:  # dropping the query is what finalises the client's get()
+            try:
+                run_id = keys.run_id_from_key(str(query.key_expr))
+            except ValueError as exc:  # e.g. a get() on railcosim/*/track/configure
+                query.reply_err(p.encode_error("", p.ErrorCode.BAD_VALUE, str(exc)))
+                return
+            key = keys.configure_key(run_id)
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                config = p.decode_configure_request(payload, run_id)
+            except p.ProtocolError as exc:
+                query.reply_err(p.encode_error(run_id, exc.code, str(exc), *_echo(payload)))
+                return
+            try:
+                model = self._model_factory(config)
+            except (ValueError, TypeError, KeyError) as exc:
+                msg = f"configuration of run {run_id!r} rejected: {exc}"
+                query.reply_err(p.encode_error(run_id, p.ErrorCode.BAD_CONFIG, msg))
+                return
+            except Exception as exc:
+                log.exception("model construction failed for run %s", run_id)
+                msg = f"model construction failed: {type(exc).__name__}: {exc}"
+                query.reply_err(p.encode_error(run_id, p.ErrorCode.MODEL_FAILED, msg))
+                return
+            run = self._install(run_id, model)
+            if run is None:
+                return  # closing
+            matched = self._wait_for_reply_subscriber(run)
+            info = {"run_id": run_id, "protocol_version": p.VERSION, "reply_subscriber": matched}
+            query.reply(key, p.encode_configure_reply(run_id, info))
+
+    def _install(self, run_id: str, model: ContactModel) -> _Run | None:
+        """Configure a run; configuring it again replaces its model and restarts at step 0.
+
+        Runs nobody listens to any more (their orchestrator closed its client) are forgotten
+        here, so a long-lived service for any run id does not grow with every run it served.
+        """
+        with self._lock:
+            if self._closed:
+                return None
+            finished = [
+                rid for rid, r in self._runs.items() if rid != run_id and not has_matching(r.reply_pub)
+            ]
+            stale = [self._runs.pop(rid) for rid in finished]
+        for old in stale:
+            self._forget(old)
+        with self._lock:
+            if self._closed:
+                return None
+            run = self._runs.get(run_id)
+            if run is None:
+                run = _Run(
+                    run_id=run_id,
+                    model=model,
+                    reply_pub=self._session.declare_publisher(
+                        keys.contact_reply_key(run_id), congestion_control=CONGESTION, express=True
+                    ),
+                    # Telemetry only: a slow monitor must not stall the lock-step.
+                    irregularity_pub=self._session.declare_publisher(
+                        keys.irregularity_key(run_id), express=True
+                    ),
+                    reply_encoder=p.ContactReplyEncoder(run_id),
+                    irregularity_encoder=p.IrregularityEncoder(run_id),
+                    request_reader=p.ContactRequestReader(run_id),
+                )
+                run.irregularity_watch = MatchingFlag(run.irregularity_pub)
+                self._runs[run_id] = run
+                self._by_request_key = {**self._by_request_key, keys.contact_request_key(run_id): run}
+                return run
+        with run.lock:
+            run.model, run.last_step = model, None
+        return run
+
+    def _wait_for_reply_subscriber(self, run: _Run) -> bool:
+        # The client subscribes to replies before configuring; make sure this side has learnt
+        # of it, so the reply to step 0 is not published to nobody (the slow-joiner problem).
+        deadline = time.monotonic() + self._match_timeout_s
+        while not has_matching(run.reply_pub):
+            if time.monotonic() > deadline or self._closed:
+                return False
+            time.sleep(0.001)
+        return True
+
+    # ------------------------------------------------------------ contact (pub/sub)
+
+    def _on_contact_request(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        try:
+            self._serve(key, data)
+        except Exception as exc:  # never let a request go unanswered
+            try:
+                run_id = keys.run_id_from_key(key)
+            except ValueError:
+                return
+            log.exception("contact request for run %s failed", run_id)
+            self._send_error(run_id, p.ErrorCode.MODEL_FAILED, f"{type(exc).__name__}: {exc}", data)
+
+    def _serve(self, key: str, data: bytes) -> None:
+        """Answer one request. The common one — well formed, of a configured run — is read by
+        the run's ContactRequestReader in a handful of operations; anything it refuses goes to
+        the full decoder, which says what is wrong in the error reply."""
+        run = self._by_request_key.get(key)  # a copy-on-write dict: read without the lock
+        request = None if run is None else run.request_reader.read(data)
+        if request is None:
+            try:
+                run_id = keys.run_id_from_key(key)
+            except ValueError:
+                return  # not a concrete run key: there is nowhere to reply
+            try:
+                h = p.decode_contact_request(data, run_id).header
+            except p.ProtocolError as exc:
+                self._send_error(run_id, exc.code, str(exc), data)
+                return
+            if run is None:
+                msg = (
+                    f"run {run_id!r} is not configured: send a configure request to "
+                    f"{keys.configure_key(run_id)} first"
+                )
+                self._send_error(run_id, p.ErrorCode.NOT_CONFIGURED, msg, data)
+                return
+            raise RuntimeError(f"request for step {h.step} decoded, but its reader refused it")
+        assert run is not None  # a request the reader took is of a configured run
+        step, time_ns, end_ns, seq, displacement, velocity = request
+        with run.lock:  # one request of a run at a time, in order
+            reason = run.order_error(step, time_ns)
+            if reason is not None:
+                self._send_error(run.run_id, p.ErrorCode.OUT_OF_ORDER, reason, data, run)
+                return
+            try:
+                payload, irregularity_m = run.reply(step, time_ns, end_ns, seq, displacement, velocity)
+            except Exception as exc:  # includes a non-finite result: never send it
+                msg = f"model failed at step {step}: {type(exc).__name__}: {exc}"
+                self._send_error(run.run_id, p.ErrorCode.MODEL_FAILED, msg, data, run)
+                return
+            run.answered(payload, step, time_ns, end_ns, irregularity_m)
+
+    def _send_error(
+        self,
+        run_id: str,
+        code: p.ErrorCode,
+        message: str,
+        request: bytes,
+        run: _Run | None = None,
+    ) -> None:
+        payload = p.encode_error(run_id, code, message, *_echo(request))
+        if run is not None:
+            run.reply_pub.put(payload)
+        elif not self._closed:
+            self._session.put(keys.contact_reply_key(run_id), payload, congestion_control=CONGESTION)
