@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import zenoh
@@ -37,6 +37,8 @@ _IRREGULARITY, _IRREGULARITY_SHAPE = FIELD_SLICES["irregularity_m"], ARRAY_FIELD
 
 
 class ContactModel(Protocol):
+    """What the service serves: the physics (TrackModel) or a stand-in a test gives it."""
+
     def evaluate(
         self,
         step: int,
@@ -45,6 +47,24 @@ class ContactModel(Protocol):
         displacement: np.ndarray,
         velocity: np.ndarray,
     ) -> ContactResult: ...
+
+
+@runtime_checkable
+class BufferedContactModel(ContactModel, Protocol):
+    """A model that writes its result straight into the reply's buffer (no ContactResult made)
+    and computes the next step's track ahead, while the vehicle steps (TrackModel)."""
+
+    def evaluate_into(
+        self,
+        time_s: float,
+        end_time_s: float,
+        displacement: np.ndarray,
+        velocity: np.ndarray,
+        out: np.ndarray,
+        in_contact: np.ndarray,
+    ) -> None: ...
+
+    def prepare(self, time_s: float, end_time_s: float) -> None: ...
 
 
 ModelFactory = Callable[[Mapping[str, Any]], ContactModel]
@@ -73,6 +93,13 @@ class _Run:
     lock: threading.Lock = field(default_factory=threading.Lock)
     irregularity_watch: MatchingFlag | None = None  # anyone subscribed to the irregularity?
     in_contact: np.ndarray = field(default_factory=lambda: np.empty((4, 2), dtype=np.bool_))
+    # the model as a BufferedContactModel, if it is one (asked once: a protocol's isinstance
+    # looks its methods up on every call)
+    buffered: BufferedContactModel | None = field(init=False, default=None)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.model, BufferedContactModel):
+            self.buffered = self.model
 
     def order_error(self, step: int, time_ns: int) -> str | None:
         """Why a request may not be answered now, or None. See docs/protocol.md, "Step order"."""
@@ -104,9 +131,10 @@ class _Run:
         `lock`); raises if the model fails. A model that evaluates into a buffer (TrackModel)
         writes straight into the reply: no ContactResult is made (docs/protocol.md)."""
         time_s, end_s = p.ns_to_s(time_ns), p.ns_to_s(end_ns)
-        evaluate_into = getattr(self.model, "evaluate_into", None)
-        if evaluate_into is not None:
-            evaluate_into(time_s, end_s, displacement, velocity, self.reply_encoder.body, self.in_contact)
+        if self.buffered is not None:
+            self.buffered.evaluate_into(
+                time_s, end_s, displacement, velocity, self.reply_encoder.body, self.in_contact
+            )
             return (
                 self.reply_encoder.seal(step, time_ns, end_ns, seq),
                 self.reply_encoder.body[_IRREGULARITY].reshape(_IRREGULARITY_SHAPE),
@@ -125,10 +153,9 @@ class _Run:
         self.last_step, self.last_time_ns, self.last_end_time_ns = step, time_ns, end_ns
         if self.irregularity_watch is not None and self.irregularity_watch.matching:
             self.irregularity_pub.put(self.irregularity_encoder.encode(step, time_ns, end_ns, irregularity_m))
-        prepare = getattr(self.model, "prepare", None)
-        if prepare is not None:  # the next step, of the same length, while the vehicle steps
+        if self.buffered is not None:  # the next step, of the same length, while the vehicle steps
             try:
-                prepare(p.ns_to_s(end_ns), p.ns_to_s(2 * end_ns - time_ns))
+                self.buffered.prepare(p.ns_to_s(end_ns), p.ns_to_s(2 * end_ns - time_ns))
             except Exception:  # only a guess: the next request computes its own track
                 log.debug("preparing the step after %d failed", step, exc_info=True)
 
