@@ -112,7 +112,6 @@ def test_kernels_that_cannot_be_built_are_one_command_error(
 
 
 def test_a_recording_takes_the_contact_values_as_it_takes_their_contact_result() -> None:
-    from orchestrator.recording.writer import contact_buffer
     from track_service.result import ContactValues
 
     model = TrackModel.from_config(load_scenario("default").track_config(wheelset_positions_m({})))
@@ -123,8 +122,8 @@ def test_a_recording_takes_the_contact_values_as_it_takes_their_contact_result()
     fresh = ContactValues(
         values.step, values.time_s, values.end_time_s, values.values.copy(), values.in_contact.copy()
     )  # as the reply reader makes them
-    from_values = contact_buffer(fresh).copy()
-    assert from_values.tobytes() == contact_buffer(fresh.result()).tobytes()
+    from_values = fresh.buffer().copy()
+    assert from_values.tobytes() == fresh.result().buffer().tobytes()
     assert not fresh.in_contact.all() and fresh.in_contact.any()
 
 

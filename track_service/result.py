@@ -171,6 +171,20 @@ class ContactResult:
         buffer[FIELD_SLICES["in_contact"]] = self.in_contact.ravel()
         return buffer
 
+    def buffer(self) -> np.ndarray:
+        """Every array field in one float64 buffer (ARRAY_FIELDS order, in_contact as 0/1): its
+        own (`packed`, no copy) when it has one, else assembled (a result built field by field).
+        The one place a result becomes the layout the wire and the recording carry."""
+        packed = self.packed()
+        if packed is not None:
+            return packed
+        in_contact = np.asarray(self.in_contact)
+        if in_contact.dtype != np.bool_ and not ((in_contact == 0) | (in_contact == 1)).all():
+            raise ValueError("in_contact holds values other than 0/1")
+        return np.concatenate(
+            [np.asarray(getattr(self, name), dtype=np.float64).ravel() for name in ARRAY_FIELDS]
+        )
+
     def array_fields(self) -> dict[str, np.ndarray]:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name in ARRAY_FIELDS}
 
@@ -213,6 +227,10 @@ class ContactValues:
             np.asarray(result.in_contact, dtype=np.bool_),
             result,
         )
+
+    def buffer(self) -> np.ndarray:
+        """The values (ContactResult.buffer's layout), without making the ContactResult."""
+        return self.packed()
 
     def packed(self) -> np.ndarray:
         """The values, `in_contact` written into its slots (as ContactResult.packed): what a

@@ -36,7 +36,7 @@ from orchestrator.recording.scene import (
     scene_update,
 )
 from orchestrator.recording.topics import Columns, StepLayout
-from track_service.result import ARRAY_FIELDS, FIELD_SLICES, ContactResult, ContactValues
+from track_service.result import FIELD_SLICES, ContactResult, ContactValues
 from vehicle_fmu.variables import N_DOF, N_OUTPUTS
 
 JSON_METADATA = ("scenario", "modal", "indices", "summary")
@@ -106,16 +106,6 @@ def _check_cosim(cosim: Mapping[str, Any]) -> tuple[str, ...]:
                 "a name (an identifier) other than 'step' or 'time'"
             )
     return tuple(cosim)
-
-
-def contact_buffer(contact: ContactResult | ContactValues) -> np.ndarray:
-    """Every array field of the contact in one float64 buffer (track_service.result's layout)."""
-    packed = contact.packed()
-    if packed is not None:
-        return packed
-    return np.concatenate(
-        [np.asarray(getattr(contact, name), dtype=np.float64).ravel() for name in ARRAY_FIELDS]
-    )
 
 
 @dataclass
@@ -242,7 +232,7 @@ class Recorder:
         cols = self._cols
         row = self._values[self._rows]
         row[:N_OUTPUTS] = outputs
-        row[cols.contact : cols.frames] = contact_buffer(contact)
+        row[cols.contact : cols.frames] = contact.buffer()
         row[cols.time] = time_ns * 1e-9
         row[cols.cosim :] = [cosim[k] for k in self._cosim_keys]
         self._time_ns[self._rows] = time_ns

@@ -436,7 +436,6 @@ class ContactReplyEncoder:
         self.run_id = run_id
         self._buf = bytearray(HEADER_SIZE + FIXED_BODY_SIZE[Kind.CONTACT_REPLY])
         self._values = np.frombuffer(self._buf, dtype=F64, offset=HEADER_SIZE)
-        self._views = {name: self._values[sl].reshape(shape) for name, sl, shape in _REPLY_SLICES}
 
     @property
     def body(self) -> np.ndarray:
@@ -460,15 +459,10 @@ class ContactReplyEncoder:
         return self._buf
 
     def encode(self, result: ContactResult, time_ns: int, end_time_ns: int, seq: int) -> bytearray:
-        packed = result.packed()
-        if packed is not None:  # one buffer in ARRAY_FIELDS order, i.e. the body: one copy
-            self._values[...] = packed
-        else:
-            for name, view in self._views.items():
-                value = np.asarray(getattr(result, name))
-                if name in BOOL_FIELDS and value.dtype != np.bool_ and not _zero_or_one(value):
-                    raise BadValueError(f"contact reply: {name} holds values other than 0/1")
-                view[...] = value
+        try:
+            self._values[...] = result.buffer()  # the body's layout: one copy
+        except ValueError as exc:
+            raise BadValueError(f"contact reply: {exc}") from None
         _check_finite(self._values, _REPLY_SLICES, "contact reply")
         _pack_header(
             self._buf,
