@@ -609,9 +609,10 @@ class VehicleStateEncoder:
         self._values = np.frombuffer(self._buf, dtype=F64, offset=HEADER_SIZE)
 
     def encode(self, step: int, time_ns: int, outputs: np.ndarray) -> bytearray:
-        """`outputs`: the FMU's 75 outputs (displacements, velocities, accelerations)."""
-        if np.shape(outputs) != (75,):
-            raise BadSizeError(f"vehicle state has shape {np.shape(outputs)}, expected (75,)")
+        """`outputs`: the FMU's outputs (displacements, velocities, accelerations), as
+        VEHICLE_STATE_LAYOUT lays them out."""
+        if np.shape(outputs) != self._values.shape:
+            raise BadSizeError(f"vehicle state has shape {np.shape(outputs)}, expected {self._values.shape}")
         self._values[...] = outputs
         _check_finite(self._values, _VEHICLE_STATE_SLICES, "vehicle state")
         _pack_header(
