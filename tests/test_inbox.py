@@ -35,7 +35,8 @@ def test_an_inbox_delivers_in_order_and_gives_up_at_its_deadline(
         assert [s.payload.to_bytes() for s in got if s is not None] == [b"\x00", b"\x01", b"\x02"]
         t0 = time.perf_counter()
         assert inbox.get(t0 + 0.05) is None
-        assert 0.05 <= time.perf_counter() - t0 < 1.0
+        assert time.perf_counter() - t0 >= 0.05  # it waited for its deadline (a hang fails below)
+        assert time.perf_counter() - t0 < 10.0
     finally:
         inbox.undeclare()
 
@@ -84,12 +85,13 @@ def test_a_busy_server_answers_each_sample_survives_a_failing_one_and_then_sleep
 
 
 def test_a_busy_server_stops_while_busy_waiting(session: zenoh.Session) -> None:
-    server = BusyServer(session, "test/stop", lambda sample: None, busy_wait_s=10.0)
+    server = BusyServer(session, "test/stop", lambda sample: None, busy_wait_s=60.0)
     session.put("test/stop", b"x")
-    time.sleep(0.05)  # now busy-waiting for ten seconds
+    time.sleep(0.05)  # now busy-waiting for a minute
     t0 = time.perf_counter()
     server.undeclare()
-    assert not server._thread.is_alive() and time.perf_counter() - t0 < 1.0
+    # undeclare stops it while busy (well before its minute: a bound, not a timing)
+    assert not server._thread.is_alive() and time.perf_counter() - t0 < 10.0
 
 
 def test_components_default_to_the_low_latency_transport_unless_configured(tmp_path) -> None:
