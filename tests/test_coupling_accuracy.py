@@ -9,15 +9,25 @@ differences are the coupling's alone.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import pytest
 
-from orchestrator.analysis.compare import relative_errors, simulate, variant
+from orchestrator.analysis.compare import relative_errors, simulate
 from orchestrator.analysis.frequency_response import harmonic_response, on_track_matrices, vertical_rail_input
 from orchestrator.run import wheelset_positions_m
+from orchestrator.scenario import Scenario, load_scenario
 
 pytestmark = pytest.mark.slow
+
+
+def variant(name: str, overrides: Sequence[str] = (), **run: object) -> Scenario:
+    """A packaged scenario with `--set`-style overrides and [run] values."""
+    extra = [f"run.{key}={value!r}".replace("'", '"') for key, value in run.items()]
+    return load_scenario(name, [*overrides, *extra])
+
+
 LENGTH_M = 30.0
 DT_S = 0.0002  # internal Newmark step of every run
 

@@ -7,7 +7,6 @@ amplitude, max |x_ref − x_ref(0)| (the run starts in static equilibrium).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,7 +14,7 @@ import numpy as np
 
 from orchestrator.cosim.coupling import StepRecord
 from orchestrator.run import RunOptions, execute
-from orchestrator.scenario import Scenario, load_scenario
+from orchestrator.scenario import Scenario
 from vehicle_fmu import variables as v
 
 # the signals the coupling is judged on: name -> DOF indices (normal forces handled apart)
@@ -95,12 +94,6 @@ def trace_from_recording(path: Path, normal_forces: bool = True) -> Trace:
         forces[:, w, 0] = recording[topic]["left.normal_force"]
         forces[:, w, 1] = recording[topic]["right.normal_force"]
     return Trace(times - times[0], displacement, forces)
-
-
-def variant(name: str, overrides: Sequence[str] = (), **run: object) -> Scenario:
-    """A packaged scenario with `--set`-style overrides and [run] values."""
-    extra = [f"run.{key}={value!r}".replace("'", '"') for key, value in run.items()]
-    return load_scenario(name, [*overrides, *extra])
 
 
 def relative_errors(trace: Trace, reference: Trace) -> dict[str, float]:
