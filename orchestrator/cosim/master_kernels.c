@@ -13,9 +13,9 @@
  *
  * Every layout (FMU input order, output order, contact buffer fields) comes from Python in
  * `railcosim_master`, from the one definition of each (vehicle_fmu/variables.py,
- * track_service/result.py); nothing of it is repeated here. Built with the recording kernels by
- * orchestrator/cosim/native.py (cc -O2 -ffp-contract=off: every product and sum rounded as written, as
- * numpy does, so the trajectories are the Python path's bit for bit).
+ * track_service/result.py); nothing of it is repeated here. Built by orchestrator/cosim/native.py
+ * (cc -O2 -ffp-contract=off: every product and sum rounded as written, so a trajectory does not
+ * depend on the compiler's choice of fused multiply-adds).
  */
 
 /* clock_gettime and CLOCK_MONOTONIC under -std=c99 (on macOS, where _POSIX_C_SOURCE would hide them) */
@@ -66,8 +66,8 @@ static int64_t now_ns(void) {
 
 /* One communication step of the FMU from the contact at its start: the inputs written in
  * pack_inputs' layout, set, doStep(time_ns * 1e-9, step_s), the outputs read into `end`, and
- * the force the FMU's linearisation gives at the step end into `predicted` (4 x 4), computed as
- * CoSimulation._predicted writes it. `rail_start` holds the rail (offset, rate), 2 x 16, at the
+ * the force the FMU's linearisation gives at the step end into `predicted` (4 x 4): the contact
+ * force plus its Jacobians times the motion relative to the rail over the step. `rail_start` holds the rail (offset, rate), 2 x 16, at the
  * step start. Returns 0, or 1/2/3 when setting, stepping or getting failed (`status` then holds
  * the FMI status; the caller raises as VehicleFMU does). `fmu_ns` gets the time of the inputs
  * and the three FMU calls (what /cosim/step records as fmu_step_us). */
