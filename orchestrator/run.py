@@ -328,9 +328,10 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
         except VehicleFMUError as exc:
             raise CommandError(f"vehicle FMU: {exc}") from None
         modal = modal_analysis(M, C, K).to_json()
+        # (the client's reply reader and the co-simulation both need it)
+        if scenario.coupling != "monolithic" and not native.library_path().exists():
+            progress.note("compiling the orchestrator's master kernel (once) …")
         with _contact_source(scenario, options, track_config, run_id) as (source, session):
-            if scenario.coupling != "monolithic" and not native.library_path().exists():
-                progress.note("compiling the orchestrator's master kernel (once) …")
             sim, u0 = make_simulator(scenario, fmu, source, M, C, K, gravity)
             live = LiveStatePublisher(session, run_id) if session is not None else None
             try:
