@@ -344,8 +344,7 @@ def test_plugin_network_serves_exactly_the_direct_model(railcosim_network) -> No
 
 
 def _live_children() -> set[int]:
-    """Live (not zombie) child processes of this process: a recorder process is one, forked
-    (it then has this process's command line) or spawned."""
+    """Live (not zombie) child processes of this process (forked ones have its command line)."""
     pids = set()
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
@@ -361,9 +360,9 @@ def _live_children() -> set[int]:
 
 
 @pytest.mark.integration
-def test_a_run_failing_in_its_set_up_leaves_no_file_and_no_recorder_process(tmp_path: Path) -> None:
-    # the recorder process is started before the set-up (its imports overlap it): a failure
-    # there must take it down and remove what it was given, the directory made for it too
+def test_a_run_failing_in_its_set_up_leaves_no_file_and_no_child_process(tmp_path: Path) -> None:
+    # a set-up failure (here: no track service where --connect points) writes nothing — no
+    # recording, no directory for it — and leaves no process behind
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # nothing listens there once closed
