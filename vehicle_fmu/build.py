@@ -129,14 +129,25 @@ def _run(command: list[str], log: TextIO, echo: bool) -> int:
     return proc.returncode
 
 
-def _compile(unzip_dir: Path, build_dir: Path, log_path: Path, echo: bool) -> None:
-    """Configure and build with FMPy's CMake project (as fmpy.build.build_platform_binary does,
-    but with the cmake of find_cmake); the output goes to log_path, and to stdout if echo."""
+def build_with_cmake(
+    unzip_dir: Path,
+    build_dir: Path,
+    log_path: Path,
+    cmake_options: dict[str, str],
+    *,
+    all_warnings: bool,
+    echo: bool = False,
+) -> bool:
+    """Configure and build an extracted FMU's sources into its binaries/ with FMPy's CMake project
+    (as fmpy.build.build_platform_binary does, but with the cmake of find_cmake); the output goes
+    to log_path, and to stdout if echo. Whether it built; FMUBuildError if cmake cannot be run.
+    The one build of FMU sources: the project's FMU (_compile) and a foreign source FMU
+    (runtime.VehicleFMU)."""
     import fmpy
     from fmpy.build import create_cmake_settings
 
     cmake = find_cmake()
-    create_cmake_settings(unzip_dir, build_dir, all_warnings=True, cmake_options=dict(CMAKE_OPTIONS))
+    create_cmake_settings(unzip_dir, build_dir, all_warnings=all_warnings, cmake_options=dict(cmake_options))
     project = (Path(fmpy.__file__).parent / "c-code").as_posix()
     steps = (
         ["-S", project, "-B", build_dir.as_posix()],
@@ -151,7 +162,12 @@ def _compile(unzip_dir: Path, build_dir: Path, log_path: Path, echo: bool) -> No
                 raise FMUBuildError(f"cannot run {cmake}: {exc.strerror or exc}; {INSTALL_CMAKE}") from None
             if status != 0:
                 break
-    if status != 0:
+    return status == 0
+
+
+def _compile(unzip_dir: Path, build_dir: Path, log_path: Path, echo: bool) -> None:
+    """The project's FMU: every warning an error, symbols hidden but FMI's."""
+    if not build_with_cmake(unzip_dir, build_dir, log_path, CMAKE_OPTIONS, all_warnings=True, echo=echo):
         error = first_error(log_path.read_text(errors="replace"), unzip_dir / "sources")
         raise FMUBuildError(f"building the vehicle FMU failed: {error} (full log: {log_path})")
 

@@ -16,7 +16,6 @@ import ctypes
 import hashlib
 import os
 import shutil
-import subprocess
 import tempfile
 import uuid
 import zipfile
@@ -259,34 +258,27 @@ class VehicleFMU:
         """Compile the extracted FMU's sources into its binaries/ folder: FMPy's CMake project and
         the cmake and first-error reading of vehicle_fmu/build.py, without its -Werror (not our
         sources)."""
-        from fmpy.build import create_cmake_settings
-
-        from vehicle_fmu.build import find_cmake, first_error
-        from vehicle_fmu.errors import FMUBuildError
+        from vehicle_fmu.build import build_with_cmake, first_error
 
         failed = f"{self.path} has no binary for {where}, and building one from its C sources failed"
-        project = Path(fmpy.__file__).parent / "c-code"
         with tempfile.TemporaryDirectory(prefix="railcosim-build-") as build:
-            try:
-                cmake = find_cmake()
-                create_cmake_settings(
-                    self._unzip_dir, build, cmake_options={"CMAKE_C_STANDARD_LIBRARIES:STRING": "-lm"}
-                )  # as build.py: libm linked
-                for args in (
-                    ["-S", str(project), "-B", build],
-                    ["--build", build, "--target", "install", "--config", "Release"],
-                ):
-                    subprocess.run([cmake, *args], capture_output=True, text=True, check=True)
-            except subprocess.CalledProcessError as exc:
+            log = Path(build) / "build.log"
+            try:  # as the project's FMU (libm linked), without its -Werror: not our sources
+                built = build_with_cmake(
+                    Path(self._unzip_dir),
+                    Path(build),
+                    log,
+                    {"CMAKE_C_STANDARD_LIBRARIES:STRING": "-lm"},
+                    all_warnings=False,
+                )
+            except Exception as exc:  # no cmake, or FMPy's reading of the build description
+                raise VehicleFMUError(f"{failed}: {exc}") from None
+            if not built:
                 # named from the FMU's top (sources/model.c:12:5), not the extracted copy
-                error = first_error(exc.stdout + exc.stderr, self._unzip_dir)
+                error = first_error(log.read_text(errors="replace"), Path(self._unzip_dir))
                 raise VehicleFMUError(
                     f"{failed}: {error}; fix the sources or export the FMU with a binary for {where}"
                 ) from None
-            except FMUBuildError as exc:  # no cmake
-                raise VehicleFMUError(f"{failed}: {exc}") from None
-            except Exception as exc:  # FMPy's reading of the build description, cmake not runnable
-                raise VehicleFMUError(f"{failed}: {exc}") from None
 
     # logging -------------------------------------------------------------------------------
     def _log3(self, env: object, status: int, category: bytes, message: bytes) -> None:
