@@ -382,16 +382,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _cmd_recover(args: argparse.Namespace) -> int:
     from orchestrator.recording import recover
+    from orchestrator.run import check_recording_path
 
     part: Path = args.part
     if not part.is_file():
         raise CommandError(f"{part}: no such file")
     name = part.name.removesuffix(".part")
-    out: Path = args.out or part.with_name(name if name.endswith(".mcap") else name + ".mcap")
-    if out.suffix != ".mcap":
-        raise CommandError(f"the recording must be a .mcap file, got {out}")
-    if out.exists() and not args.force:
-        raise CommandError(f"{out} exists; pass --force to overwrite it or --out to choose another file")
+    out = check_recording_path(
+        args.out or part.with_name(name if name.endswith(".mcap") else name + ".mcap"), args.force
+    )
     try:
         messages = recover(part, out)
     except OSError as exc:

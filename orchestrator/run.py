@@ -114,9 +114,14 @@ def resolve_output(scenario: Scenario, options: RunOptions) -> Path:
         if scenario.data["output"]["path"]
         else Path("recordings") / f"{scenario.name}.mcap"
     )
+    return check_recording_path(out, options.force)
+
+
+def check_recording_path(out: Path, force: bool) -> Path:
+    """A recording to be written: a .mcap file, not overwritten without --force."""
     if out.suffix != ".mcap":
         raise CommandError(f"the recording must be a .mcap file, got {out}")
-    if out.exists() and not options.force:
+    if out.exists() and not force:
         raise CommandError(f"{out} exists; pass --force to overwrite it or --out to choose another file")
     return out
 
