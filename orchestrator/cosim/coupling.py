@@ -246,13 +246,7 @@ class CoSimulation:
             contact = self.source.receive_values()
             rtt_s = time.perf_counter() - t0
         self._next = None
-        # interface residual of the previous step: its contact at t_n against what the FMU
-        # assumed, computed when the step is booked (StepRecord.complete), off the critical path
-        residual_of = (
-            None
-            if self._predicted_end is None
-            else (contact.values[_FORCE].reshape(4, 4), self._predicted_end)
-        )
+        residual_of = self._residual_of(contact)
         if self.scheme == "iterative":
             end, fmu_s, residual, iterations = self._iterate(n, t_ns, start, contact)
         else:
@@ -274,6 +268,14 @@ class CoSimulation:
             },
             residual_of,
         )
+
+    def _residual_of(self, contact: ContactValues) -> tuple[np.ndarray, np.ndarray] | None:
+        """(contact force at t_n, force the FMU assumed for t_n): the interface residual of the
+        step that ended at t_n, computed when the step is booked (StepRecord.complete), off the
+        critical path; None before the first step and in the iterative scheme."""
+        if self._predicted_end is None:
+            return None
+        return contact.values[_FORCE].reshape(4, 4), self._predicted_end
 
     def _iterate(
         self, n: int, t_ns: int, start: np.ndarray, contact: ContactValues
@@ -312,11 +314,7 @@ class CoSimulation:
         if contact is None:
             contact = self._contact(n, t_ns, start)
             rtt_s = time.perf_counter() - t0
-        residual_of = (
-            None
-            if self._predicted_end is None
-            else (contact.values[_FORCE].reshape(4, 4), self._predicted_end)
-        )
+        residual_of = self._residual_of(contact)
         return StepRecord(
             n,
             t_ns,
