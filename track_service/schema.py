@@ -88,24 +88,33 @@ def check_schema(name: str) -> None:
     Draft202012Validator.check_schema(document(name))
 
 
-_BY_ID: dict[int, tuple[Mapping[str, Any], Any]] = {}  # id → (schema kept alive, its validator)
+_BY_ID: dict[int, tuple[Mapping[str, Any], Any]] = {}  # id → (the schema, its validator)
 
 
 def _validator_of(schema: Mapping[str, Any]) -> Any:
-    """The validator of `schema` (not changed after its first check, as the documents are): found
-    by identity, which spares serialising the document (60 µs for configure's) at every check."""
+    """The validator of `schema`, a document or a part of one (`document` keeps them, unchanged,
+    for the life of the process): found by identity (dicts are unhashable)."""
     entry = _BY_ID.get(id(schema))
     if entry is None or entry[0] is not schema:
-        if len(_BY_ID) >= 64:  # schemas built on the fly must not pile up
-            _BY_ID.clear()
-        entry = _BY_ID[id(schema)] = (schema, _validator(json.dumps(schema)))
+        entry = _BY_ID[id(schema)] = (schema, _validator_class()(schema, registry=_registry()))
     return entry[1]
 
 
 @cache
-def _validator(schema_json: str) -> Any:  # keyed by text: schemas are dicts (unhashable)
-    import jsonschema
+def _registry() -> Any:
+    """Every document by its $id, for the $refs between them."""
     from referencing import Registry, Resource
+
+    return Registry().with_resources(
+        (doc["$id"], Resource.from_contents(doc)) for doc in _documents().values()
+    )
+
+
+@cache
+def _validator_class() -> Any:
+    """Draft 2020-12 with the project's rules: its number, integer, table and list types, and
+    the "finite" keyword."""
+    import jsonschema
 
     def is_number(_: Any, x: Any) -> bool:
         # NaN compares false with every bound, so it would pass them all
@@ -127,13 +136,9 @@ def _validator(schema_json: str) -> Any:  # keyed by text: schemas are dicts (un
         if wanted and is_number(None, x) and not _is_finite(x):
             yield jsonschema.ValidationError(f"{x!r} is not finite")
 
-    cls = jsonschema.validators.extend(
+    return jsonschema.validators.extend(
         jsonschema.Draft202012Validator, {"finite": finite}, type_checker=checker
     )
-    registry = Registry().with_resources(
-        (doc["$id"], Resource.from_contents(doc)) for doc in _documents().values()
-    )
-    return cls(json.loads(schema_json), registry=registry)
 
 
 def _is_finite(x: Any) -> bool:
