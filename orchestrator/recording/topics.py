@@ -10,8 +10,9 @@ encoding B steps is then one gather of numbers, one of booleans and a few intege
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -234,25 +235,23 @@ class StepLayout:
     def __init__(self, cosim_keys: Sequence[str], wheelset_x_m: Sequence[float], max_steps: int) -> None:
         keys = tuple(cosim_keys)
         self.columns = cols = Columns(len(keys))
-        plan: list[tuple[Topic, object]] = []
+        plan: list[tuple[Topic, Callable[[str], Source]]] = []
         for body in BODIES:
-            plan.append(
-                (Topic(f"/vehicle/{body}", VEHICLE_BODY, {}), lambda p, b=body: _vehicle_source(b, cols, p))
-            )
+            plan.append((Topic(f"/vehicle/{body}", VEHICLE_BODY, {}), partial(_vehicle_source, body, cols)))
         for w, name in enumerate(WHEELSETS):
             plan.append(
                 (
                     Topic(f"/vehicle/{name}", VEHICLE_WHEELSET, {"x_m": repr(float(wheelset_x_m[w]))}),
-                    lambda p, b=name: _vehicle_source(b, cols, p),
+                    partial(_vehicle_source, name, cols),
                 )
             )
         for w, name in enumerate(WHEELSETS):
-            plan.append((Topic(f"/contact/{name}", CONTACT, {}), lambda p, w=w: _contact_source(w, cols, p)))
+            plan.append((Topic(f"/contact/{name}", CONTACT, {}), partial(_contact_source, w, cols)))
         for w, name in enumerate(WHEELSETS):
-            plan.append((Topic(f"/track/{name}", TRACK, {}), lambda p, w=w: _track_source(w, cols, p)))
-        plan.append((Topic("/cosim/step", cosim_struct(keys), {}), lambda p: _cosim_source(keys, cols, p)))
-        plan.append((Topic("/indices", INDICES, {}), lambda p: _indices_source(cols, p)))
-        plan.append((Topic("/tf", frame_transforms_struct(), {}), lambda p: _tf_source(cols, p)))
+            plan.append((Topic(f"/track/{name}", TRACK, {}), partial(_track_source, w, cols)))
+        plan.append((Topic("/cosim/step", cosim_struct(keys), {}), partial(_cosim_source, keys, cols)))
+        plan.append((Topic("/indices", INDICES, {}), partial(_indices_source, cols)))
+        plan.append((Topic("/tf", frame_transforms_struct(), {}), partial(_tf_source, cols)))
 
         self.topics: list[Topic] = [t for t, _ in plan]
         self.starts: list[int] = []
@@ -270,7 +269,7 @@ class StepLayout:
             self.starts.append(start)
             self.sizes.append(lay.size)
             for leaf in lay.leaves:
-                src = source(leaf.path)  # type: ignore[operator]
+                src = source(leaf.path)
                 at = start + leaf.offset
                 kind = src[0]
                 width = 1 if kind == "bool" else (4 if kind in ("sec", "nanosec") else 8)

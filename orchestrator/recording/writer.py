@@ -4,7 +4,7 @@ WebSocket view (docs/recording.md).
 `record_step` keeps a step's raw numbers (FMU outputs, contact buffer, /cosim/step values) in a
 batch; a full batch gets its frames and indices in a few numpy calls and all its messages laid
 out at once (topics.StepLayout), and each `record_step` then hands one step's messages to the
-SDK, so a run's steps are logged while it waits for its next contact. The SDK writes (zstd
+SDK, so a run's steps are logged while it waits for its next contact. The SDK writes (lz4
 chunks, indexes, summary) on the calling thread. `flush()` every `flush_every_s` of simulated
 time closes the open chunk: a killed run loses at most that much.
 """
