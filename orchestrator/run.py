@@ -30,7 +30,7 @@ from orchestrator.version import package_version
 from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import VehicleFMU, VehicleFMUError
 
-BODIES = ("carbody", "bogie1", "bogie2", "wheelset1", "wheelset2", "wheelset3", "wheelset4")
+BODIES = tuple(body for body, _ in v.BODIES)
 
 
 @dataclass

@@ -31,17 +31,9 @@ from foxglove.messages import (
     Vector3,
 )
 
-from vehicle_fmu.variables import DOF_NAMES
+from vehicle_fmu.variables import BODIES, DOF_NAMES
 
-FRAME_NAMES: tuple[str, ...] = (
-    "carbody",
-    "bogie1",
-    "bogie2",
-    "wheelset1",
-    "wheelset2",
-    "wheelset3",
-    "wheelset4",
-)
+FRAME_NAMES: tuple[str, ...] = tuple(body for body, _ in BODIES)  # a frame per body
 N_FRAMES = len(FRAME_NAMES)
 WORLD = "world"
 # a step's frame values: translation x, y, z of each frame, then quaternion x, y, z, w of each

@@ -21,12 +21,12 @@ from orchestrator.recording import cdr
 from orchestrator.recording.cdr import ConstString, FixedSequence, Struct
 from orchestrator.recording.scene import FRAME_NAMES, N_FRAME_VALUES, WORLD, frame_value_index
 from track_service.result import BUFFER_SIZE, FIELD_SLICES
-from vehicle_fmu.variables import N_OUTPUTS, OUTPUT_NAMES
+from vehicle_fmu.variables import BODIES as VEHICLE_BODIES
+from vehicle_fmu.variables import N_OUTPUTS, OUTPUT_NAMES, WHEELSET_DOFS
 
-BODIES = ("carbody", "bogie1", "bogie2")
-WHEELSETS = ("wheelset1", "wheelset2", "wheelset3", "wheelset4")
-BODY_DOFS = ("z", "roll", "pitch")
-WHEELSET_DOFS = ("z", "y", "roll", "yaw")
+BODIES = FRAME_NAMES[:3]  # the car body and bogies: (z, roll, pitch)
+WHEELSETS = FRAME_NAMES[3:]
+BODY_DOFS = dict(VEHICLE_BODIES)["carbody"]
 # (message field, ContactResult attribute, unit) of one wheel
 WHEEL_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("normal_force", "normal_force_N", "N"),
