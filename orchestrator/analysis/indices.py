@@ -41,10 +41,9 @@ from typing import Any
 import numpy as np
 
 from orchestrator.analysis.sperling import SpectralWz
-from track_service.result import ContactResult
+from track_service.result import SIDES, ContactResult
 from vehicle_fmu.variables import OUTPUT_NAMES
 
-SIDES = ("left", "right")
 N_WHEELSETS = 4
 SPERLING_CHANNELS = ("vertical", "vertical_bogie1", "vertical_bogie2", "lateral")
 
