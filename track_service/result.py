@@ -214,11 +214,7 @@ class ContactValues:
     @classmethod
     def of(cls, result: ContactResult) -> ContactValues:
         """The values of a ContactResult (its own buffer if it has one), keeping it as the result."""
-        values = result.packed()
-        if values is None:
-            values = np.concatenate(
-                [np.asarray(getattr(result, name), dtype=np.float64).ravel() for name in ARRAY_FIELDS]
-            )
+        values = result.buffer()
         return cls(
             result.step,
             result.time_s,
@@ -229,12 +225,8 @@ class ContactValues:
         )
 
     def buffer(self) -> np.ndarray:
-        """The values (ContactResult.buffer's layout), without making the ContactResult."""
-        return self.packed()
-
-    def packed(self) -> np.ndarray:
-        """The values, `in_contact` written into its slots (as ContactResult.packed): what a
-        recording copies, without making the ContactResult."""
+        """The values (ContactResult.buffer's layout), `in_contact` written into its slots: what
+        a recording copies, without making the ContactResult."""
         self.values[FIELD_SLICES["in_contact"]] = self.in_contact.ravel()
         return self.values
 
