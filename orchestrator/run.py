@@ -396,7 +396,7 @@ def _run_scenario(scenario: Scenario, options: RunOptions, out: Path | None) -> 
                 result.contact_loss_s = peaks.loss_steps * step_ns * 1e-9
                 if recorder is not None:
                     result.indices = recorder.indices_summary()
-                    result.recording_s = recorder.stats.busy_s
+                    result.recording_s = recorder.busy_s
                     recorder.close(summary=summary_dict(result))
                 result.cpu_s = time.thread_time() - loop_cpu_start
     return result

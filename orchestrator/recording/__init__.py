@@ -3,12 +3,11 @@ reads it into numpy arrays by topic and field, `recover` salvages a killed run's
 
 from orchestrator.recording.reader import read_json_metadata, read_recording
 from orchestrator.recording.recover import recover
-from orchestrator.recording.writer import Recorder, RecordingError, RecordingStats, json_metadata
+from orchestrator.recording.writer import Recorder, RecordingError, json_metadata
 
 __all__ = [
     "Recorder",
     "RecordingError",
-    "RecordingStats",
     "json_metadata",
     "read_json_metadata",
     "read_recording",

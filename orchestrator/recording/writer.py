@@ -15,7 +15,6 @@ import os
 import time
 from collections import deque
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -108,15 +107,6 @@ def _check_cosim(cosim: Mapping[str, Any]) -> tuple[str, ...]:
     return tuple(cosim)
 
 
-@dataclass
-class RecordingStats:
-    steps: int  # steps recorded
-    messages: int  # messages handed to the writer
-    # the time the calling thread spent in record_step, flush and close (perf_counter: a CPU-time
-    # clock is a system call on this VM, ~1 µs, twice a step)
-    busy_s: float
-
-
 def _start_live(port: int, host: str, context: foxglove.Context) -> Any:
     if not 0 <= port <= 65535:
         raise RecordingError(f"--live port {port}: a TCP port is 0..65535")
@@ -193,7 +183,6 @@ class Recorder:
         self._cosim_keys: tuple[str, ...] = ()
         self._pending: deque[tuple[bytes, list[int], int]] = deque()  # encoded, not yet logged
         self._rows = 0  # raw steps in the batch
-        self._steps = self._messages = 0
         self._last_time_ns = -1
         self._next_flush_ns = 0
         self._closed = False
@@ -242,7 +231,6 @@ class Recorder:
         )
         self._rows += 1
         self._last_time_ns = time_ns
-        self._steps += 1
         if self._rows == self._batch_steps:
             self._encode()
         if time_ns >= self._next_flush_ns:
@@ -315,7 +303,6 @@ class Recorder:
         log_time = times[k]
         for log, start, size in self._spans:
             log(data[base + start : base + start + size], log_time, None)
-        self._messages += len(self._spans)
         if k + 1 == len(times):
             self._pending.popleft()
         else:
@@ -329,23 +316,15 @@ class Recorder:
         # every step), at the last step written, so every chunk holds one for a viewer that seeks
         if self._last_time_ns >= 0:
             self._log_scene(self._scene_bytes, self._last_time_ns, None)
-            self._messages += 1
         self._writer.flush()
 
     # -- end -------------------------------------------------------------------------------
 
     @property
-    def closed(self) -> bool:
-        return self._closed
-
-    @property
-    def message_count(self) -> int:
-        """Messages handed to the writer so far (a step's messages follow it by up to two batches)."""
-        return self._messages
-
-    @property
-    def stats(self) -> RecordingStats:
-        return RecordingStats(self._steps, self._messages, self._busy_s)
+    def busy_s(self) -> float:
+        """The time the calling thread spent in record_step, flush and close (perf_counter: a
+        CPU-time clock is a system call on this VM, ~1 µs, twice a step)."""
+        return self._busy_s
 
     def indices_summary(self) -> dict[str, Any]:
         """The index summary (maxima and verdicts) over every step recorded so far."""
