@@ -140,17 +140,24 @@ def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> None:
 def _vehicle_checks(vehicle: Mapping[str, Any]) -> None:
     """What the schema cannot know: the FMU file, and its parameters (the project's own FMU's
     names are known without opening it; a foreign FMU's are checked when it is loaded)."""
-    from vehicle_fmu.variables import PARAMETER_NAMES, SUBSTEPS_NAME
+    from vehicle_fmu.variables import PARAMETER_NAMES
 
     fmu = vehicle["fmu"]
     if fmu and not Path(fmu).is_file():
         raise ScenarioError(f"vehicle.fmu: no such file: {fmu}")
     for name in vehicle["parameters"]:
         if not fmu and name not in PARAMETER_NAMES:
-            hint = " (the FMU's substeps is run.substeps)" if name == SUBSTEPS_NAME else ""
-            raise ScenarioError(
-                f"vehicle.parameters.\"{name}\": the vehicle FMU has no parameter '{name}'{hint}"
-            )
+            raise ScenarioError(unknown_parameter(name))
+
+
+def unknown_parameter(name: str, fmu: str | Path | None = None) -> str:
+    """What a scenario's vehicle.parameters entry the FMU (the built-in one, or `fmu`) does not
+    have is told (without the "scenario: " a command's error puts first)."""
+    from vehicle_fmu.variables import SUBSTEPS_NAME
+
+    hint = " (the FMU's substeps is run.substeps)" if name == SUBSTEPS_NAME else ""
+    which = "the vehicle FMU" if fmu is None else f"the vehicle FMU {fmu}"
+    return f"vehicle.parameters.\"{name}\": {which} has no parameter '{name}'{hint}"
 
 
 def _check_track_and_contact(scenario: Scenario) -> None:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from fmpy.model_description import ModelDescription
 
+from orchestrator.scenario import unknown_parameter
 from vehicle_fmu import variables as v
 from vehicle_fmu.runtime import VehicleFMUError, fmi_version_of, read_description
 
@@ -113,9 +114,4 @@ def require_vehicle_interface(
     }
     for name in parameters:
         if name not in settable:
-            # the words of the built-in FMU's unknown parameter (orchestrator/scenario.py)
-            hint = " (the FMU's substeps is run.substeps)" if name == v.SUBSTEPS_NAME else ""
-            raise InterfaceError(
-                f'scenario: vehicle.parameters."{name}": the vehicle FMU {path} '
-                f"has no parameter '{name}'{hint}"
-            )
+            raise InterfaceError(f"scenario: {unknown_parameter(name, path)}")
