@@ -589,9 +589,14 @@ def _run_scenario(
 
 def initial_offset(parameters: dict[str, float]) -> np.ndarray:
     """A scenario's `initial.<dof>` displacements (25,): a run starts displaced by them from the
-    static equilibrium (e.g. a wheelset's yaw, to kick its hunting: docs/stability.md); the
-    `initial.<dof>_rate` velocities reach the FMU as they are."""
+    static equilibrium (e.g. a wheelset's yaw, to kick its hunting: docs/stability.md)."""
     return np.array([parameters.get(f"initial.{dof}", 0.0) for dof in v.DOF_NAMES])
+
+
+def initial_velocity(parameters: dict[str, float]) -> np.ndarray:
+    """A scenario's `initial.<dof>_rate` velocities (25,): the FMU, the contact at t_0 and the
+    monolithic reference all start from them."""
+    return np.array([parameters.get(f"initial.{dof}_rate", 0.0) for dof in v.DOF_NAMES])
 
 
 def make_simulator(
@@ -630,7 +635,8 @@ def make_simulator(
         )
     else:
         sim = cosimulation()
-    sim.initialize(u0 + initial_offset(scenario.vehicle_parameters))
+    params = scenario.vehicle_parameters
+    sim.initialize(u0 + initial_offset(params), initial_velocity(params))
     return sim, u0
 
 

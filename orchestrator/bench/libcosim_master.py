@@ -39,6 +39,8 @@ def run_libcosim(scenario_name: str, overrides: Sequence[str], out: Path) -> dic
         raise ValueError("the libcosim row runs the newmark coupling")
     t0 = time.perf_counter()
     params = scenario.vehicle_parameters
+    if any(name.startswith("initial.") for name in params):
+        raise ValueError("the libcosim row starts at rest in static equilibrium: no initial.<dof> values")
     M, C, K = fmu_matrices(params)  # FMI 2 has no arrays: the FMI 3 build of the same code
     gravity = params.get("gravity", 9.81)
     model = TrackModel.from_config(scenario.track_config(wheelset_positions_m(params)))
@@ -50,7 +52,7 @@ def run_libcosim(scenario_name: str, overrides: Sequence[str], out: Path) -> dic
     slave = execution.add_local_slave(CosimLocalSlave(fmu_path=str(fmu2), instance_name="vehicle"))
     for i, name in enumerate(v.PARAMETER_NAMES):
         value = params.get(name)
-        if name.startswith("initial.") and not name.endswith("_rate"):
+        if name.startswith("initial.") and not name.endswith("_rate"):  # the rates stay 0
             value = float(u0[v.DOF_NAMES.index(name[len("initial.") :])])
         if value is not None:
             execution.real_initial_value(slave, v.VR_PARAM_BASE + i, float(value))

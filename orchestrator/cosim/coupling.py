@@ -215,14 +215,19 @@ class CoSimulation:
         self._end: np.ndarray | None = None  # FMU outputs at the end of the last step (= t_n)
         self._state: object | None = None
 
-    def initialize(self, initial_displacement: np.ndarray, start_ns: int = 0) -> None:
-        """Set the initial state, the contact at the start as inputs, and initialise the FMU."""
+    def initialize(
+        self, initial_displacement: np.ndarray, initial_velocity: np.ndarray | None = None, start_ns: int = 0
+    ) -> None:
+        """Set the initial state (velocity zero unless given), the contact at the start as
+        inputs, and initialise the FMU."""
+        velocity = np.zeros(v.N_DOF) if initial_velocity is None else np.asarray(initial_velocity, float)
         params = {f"initial.{n}": float(x) for n, x in zip(v.DOF_NAMES, initial_displacement, strict=True)}
+        params.update((f"initial.{n}_rate", float(x)) for n, x in zip(v.DOF_NAMES, velocity, strict=True))
         # the FMU linearises the contact force in what the contact depends on (the source says)
         params.update(zip(v.RAIL_WEIGHT_NAMES, map(float, self.rail_weights.reshape(8)), strict=True))
         self.fmu.set_parameters(params)
         disp = initial_displacement[WS].reshape(4, 4)
-        first = self.source.contact(0, start_ns, start_ns, disp, np.zeros((4, 4)))
+        first = self.source.contact(0, start_ns, start_ns, disp, velocity[WS].reshape(4, 4))
         # the rail at t_0 is the step start of the first doStep
         pack_inputs(self.fmu.inputs, first, jacobians=self.scheme != "explicit")
         self._rail_start = np.stack((first.rail_offset, first.rail_rate))

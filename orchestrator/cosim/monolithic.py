@@ -86,9 +86,11 @@ class MonolithicReference:
         self._next_ahead = -1
         self._failure: tuple[int, str, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
 
-    def initialize(self, initial_displacement: np.ndarray, start_ns: int = 0) -> None:
+    def initialize(
+        self, initial_displacement: np.ndarray, initial_velocity: np.ndarray | None = None, start_ns: int = 0
+    ) -> None:
         self.u = initial_displacement.astype(float).copy()
-        self.v = np.zeros(v.N_DOF)
+        self.v = np.zeros(v.N_DOF) if initial_velocity is None else initial_velocity.astype(float).copy()
         self.t_s = start_ns * 1e-9
         result = self.model.evaluate(
             0, self.t_s, self.t_s, self.u[WS].reshape(4, 4), self.v[WS].reshape(4, 4)

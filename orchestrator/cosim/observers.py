@@ -28,7 +28,10 @@ class Algorithm(Protocol):
     """What steps a run: a co-simulation scheme (coupling.CoSimulation) or the monolithic
     reference (monolithic.MonolithicReference)."""
 
-    def initialize(self, initial_displacement: np.ndarray, start_ns: int = 0) -> None: ...
+    def initialize(
+        self, initial_displacement: np.ndarray, initial_velocity: np.ndarray | None = None, start_ns: int = 0
+    ) -> None:
+        """The state at t_0 (velocity zero unless given), the contact there, its acceleration."""
 
     def step(self, n: int, meanwhile: Callable[[], None] | None = None) -> StepRecord:
         """Communication step n; `meanwhile` runs while its contact is computed."""
