@@ -140,24 +140,30 @@ def test_every_signal_converges_at_second_order(name: str) -> None:
     assert all(order > 1.7 for order in orders)
 
 
-def test_stability_kicks_gap_is_its_start_on_a_signal_the_reference_hardly_resolves() -> None:
-    """ca.KNOWN_GAPS["stability-kick"] measured (docs/coupling.md): from t = 100 ms on, past the
-    jump of 16 kN of creep force the yaw released at rest makes at t = 0, the coupling converges at
-    second order and is within ca.TARGET at 0.4 ms (measured 3.4e-2, 4.8e-3, 1.6e-3, 2.6e-4 at 4,
-    2, 1, 0.4 ms); over the whole run its worst signal is wheelset 1's vertical motion, which the
-    monolithic reference at 0.2 ms resolves only to 2.6e-2 of its 1.8 µm response (against itself
-    at 0.05 ms), the normal force to 1.7e-2: 0.1 % on those is below the reference's own step."""
+# stability-kick's wheelset yawed at rest instead of rolling along its yaw
+AT_REST = tuple(f'vehicle.parameters."initial.wheelset1.{rate}"=0.0' for rate in ("y_rate", "roll_rate"))
+
+
+def test_a_kick_yawed_at_rest_is_an_impulse_the_rolling_kick_is_not() -> None:
+    """Why stability-kick starts rolling along its yaw (docs/coupling.md): yawed at rest, its
+    wheelset starts with a 2e-3 lateral creepage, 38 kN of creep force relaxing in ~3 ms
+    (m V / 2 f22), which no communication step ≥ 0.4 ms follows to ca.TARGET (measured 2.2e-2 at
+    1 ms, 5.4e-3 at 0.4 ms) and the monolithic reference at 0.2 ms resolves only to 2.6e-2 of its
+    worst signal (against itself at 0.05 ms). From 100 ms on, past that transient, the same run
+    converges at second order (3.4e-2, 4.8e-3, 1.6e-3, 2.6e-4 at 4, 2, 1, 0.4 ms). Started
+    rolling (the scenario), the whole run meets ca.TARGET at its 2 ms."""
     name = "stability-kick"
-    steps = (0.004, 0.002, 0.001, 0.0004)
-    late = [ca.max_error_from(name, h, 0.1)[0] for h in steps]
-    print(f"\n{name} from 100 ms: {late}")
-    assert late[0] > late[1] > late[2] > late[3]
+    whole, signal = ca.max_error(name, 0.001, overrides=AT_REST)
+    finer = ca.max_error(name, 0.0004, overrides=AT_REST)[0]
+    own = ca.reference_own_error(name, 0.00005, AT_REST)
+    late = [ca.max_error_from(name, h, 0.1, AT_REST)[0] for h in (0.004, 0.002, 0.001, 0.0004)]
+    print(f"\nat rest: {whole:.2e} ({signal}) at 1 ms, {finer:.2e} at 0.4 ms; reference {own[signal]:.2e}")
+    print(f"from 100 ms: {late}")
+    assert whole > finer > 5 * ca.TARGET
+    assert own[signal] > whole  # the reference itself does not resolve the start
+    assert late[0] > late[1] > late[2] > late[3] and late[3] <= ca.TARGET
     assert math.log10(late[0] / late[3]) >= 2.0  # over a tenfold step: second order
-    assert late[3] <= ca.TARGET
-    whole, signal = ca.max_error(name, 0.001)
-    own = ca.reference_own_error(name, 0.00005)
-    print(f"whole run at 1 ms: {whole:.2e} ({signal}); the reference against itself: {own[signal]:.2e}")
-    assert signal == "wheelset1.z" and own[signal] > whole > ca.TARGET
+    assert ca.max_error(name, ca.own_step_s(name))[0] <= ca.TARGET
 
 
 def _numbers(row: str) -> list[float]:

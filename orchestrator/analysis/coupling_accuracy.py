@@ -27,13 +27,6 @@ LONG_STEP_S = 0.01  # the step every scenario is also measured at
 CANDIDATES_S = (0.01, 0.008, 0.004, 0.002, 0.001)
 # Scenarios that miss TARGET at every candidate, with why (measured, docs/coupling.md):
 KNOWN_GAPS = {
-    "stability-kick": "the 2 mrad yaw kick released at rest drives the creep forces into "
-    "saturation (20 kN lateral, Shen-Hedrick-Elkins), where the force the FMU linearises about "
-    "the step start curves most; 1.9e-3 even at H = 0.2 ms, one internal step. The miss is the "
-    "start's (from t = 100 ms on: 1.6e-3 at 1 ms, 2.6e-4 at 0.4 ms, order 2) on a 1.8 um signal "
-    "(wheelset1.z), which the reference itself resolves to 2.6e-2 only (0.2 against 0.05 ms)",
-    "stability-ramp": "stability-kick's 2 mrad yaw kick at rest (creep saturation), on a speed "
-    "ramp: the same gap (0.22, 0.07, 0.024 at 4, 2, 1 ms)",
     "mode1-lateral-flange": "on S1002/60E1 the tread's field-side point jumps where its two "
     "minima at ±0.23 mm (one conformal patch: a crest of 1.4-10 um, each vanishing 8 and 20 um above "
     "the touch, under the 77 um static approach) are one point: gamma, the radius and C_H step in "
@@ -50,28 +43,40 @@ def variant(name: str, overrides: Sequence[str] = (), **run: object) -> Scenario
     return load_scenario(name, [*overrides, *extra])
 
 
-@cache
-def run_at(name: str, coupling: str, step_s: float, dt_s: float = DT_S) -> Trace:
-    """The scenario on LENGTH_M with `coupling` at communication step `step_s`, internal step
-    `dt_s` (DT_S unless told)."""
+def run_at(
+    name: str, coupling: str, step_s: float, dt_s: float = DT_S, overrides: tuple[str, ...] = ()
+) -> Trace:
+    """The scenario (with `--set`-style `overrides`) on LENGTH_M with `coupling` at communication
+    step `step_s`, internal step `dt_s` (DT_S unless told); computed once per process."""
+    return _run_at(name, coupling, step_s, dt_s, tuple(overrides))
+
+
+@cache  # every argument positional: one cache entry per run, however it was asked for
+def _run_at(name: str, coupling: str, step_s: float, dt_s: float, overrides: tuple[str, ...]) -> Trace:
     substeps = round(step_s / dt_s)
     if abs(substeps * dt_s - step_s) > 1e-12:
         raise ValueError(f"step {step_s} s is not a multiple of the internal step {dt_s} s")
     return simulate(
         variant(
-            name, track_length_m=LENGTH_M, coupling=coupling, communication_step_s=step_s, substeps=substeps
+            name,
+            overrides,
+            track_length_m=LENGTH_M,
+            coupling=coupling,
+            communication_step_s=step_s,
+            substeps=substeps,
         )
     )
 
 
-@cache
-def reference(name: str) -> Trace:
-    return run_at(name, "monolithic", REFERENCE_STEP_S)
+def reference(name: str, overrides: tuple[str, ...] = ()) -> Trace:
+    return run_at(name, "monolithic", REFERENCE_STEP_S, DT_S, overrides)
 
 
-def max_error(name: str, step_s: float, coupling: str = "newmark") -> tuple[float, str]:
+def max_error(
+    name: str, step_s: float, coupling: str = "newmark", overrides: tuple[str, ...] = ()
+) -> tuple[float, str]:
     """(max error over every signal, the signal where it is) of `coupling` at `step_s`."""
-    errors = every_signal_errors(run_at(name, coupling, step_s), reference(name))
+    errors = every_signal_errors(run_at(name, coupling, step_s, DT_S, overrides), reference(name, overrides))
     worst = max(errors, key=errors.__getitem__)
     return errors[worst], worst
 
@@ -84,20 +89,25 @@ def _from(trace: Trace, start_ns: int) -> Trace:
     )
 
 
-def max_error_from(name: str, step_s: float, start_s: float) -> tuple[float, str]:
+def max_error_from(
+    name: str, step_s: float, start_s: float, overrides: tuple[str, ...] = ()
+) -> tuple[float, str]:
     """`max_error` over the run from `start_s` on (amplitudes too), e.g. after a start's transient."""
     start_ns = round(start_s * 1e9)
     errors = every_signal_errors(
-        _from(run_at(name, "newmark", step_s), start_ns), _from(reference(name), start_ns)
+        _from(run_at(name, "newmark", step_s, DT_S, overrides), start_ns),
+        _from(reference(name, overrides), start_ns),
     )
     worst = max(errors, key=errors.__getitem__)
     return errors[worst], worst
 
 
-def reference_own_error(name: str, fine_dt_s: float) -> dict[str, float]:
+def reference_own_error(name: str, fine_dt_s: float, overrides: tuple[str, ...] = ()) -> dict[str, float]:
     """Per signal, the monolithic reference (internal step DT_S) against itself at `fine_dt_s`:
     how far the reference resolves each signal — below it, 0.1 % against it means nothing."""
-    return every_signal_errors(reference(name), run_at(name, "monolithic", REFERENCE_STEP_S, fine_dt_s))
+    return every_signal_errors(
+        reference(name, overrides), run_at(name, "monolithic", REFERENCE_STEP_S, fine_dt_s, overrides)
+    )
 
 
 def longest_step_s(name: str) -> float | None:
