@@ -182,3 +182,37 @@ def test_the_table_in_docs_coupling_md_is_the_one_these_numbers_make() -> None:
     for got, want in zip(shown[1:], made[1:], strict=True):
         assert re.sub(r"[-\d.e+]+", "#", got) == re.sub(r"[-\d.e+]+", "#", want), (got, want)
         assert _numbers(got) == pytest.approx(_numbers(want), rel=0.06), (got, want)
+
+
+@pytest.mark.parametrize("label", list(ca.PROFILE_CASES))
+def test_the_tread_jump_and_the_flange_converge_at_second_order_below_the_reference_resolution(
+    label: str,
+) -> None:
+    """docs/coupling.md, "The tread's jump and the flange": on S1002/60E1 (internal step 0.05 ms)
+    the per-wheel forces converge at second order once the step resolves the contact point's jump
+    (mode1-lateral-flange) and the flange impacts (flanging: 14 mm alignment, flange forces to
+    ~120 kN; newmark diverges at 2 ms, the flange switching on inside a step linearised with it
+    open), yet at 0.1 ms they are still beyond ca.TARGET — and so is the monolithic reference at
+    0.05 ms against itself at 0.025 ms: 0.1 % on those forces is below what the reference resolves.
+    Every DOF is within ca.TARGET at 0.2 ms."""
+    name, overrides = ca.PROFILE_CASES[label]
+    steps = (0.0004, 0.0002, 0.0001)
+    errors = [ca.max_error(name, h, overrides=overrides, dt_s=ca.FINE_DT_S)[0] for h in steps]
+    own = ca.reference_own_error(name, ca.FINE_DT_S / 2, overrides, ca.FINE_DT_S)
+    print(f"\n{label}: {errors} at {steps} s; the reference against itself {max(own.values()):.2e}")
+    assert all(order >= 1.7 for order in ca.orders(errors, steps))
+    assert errors[-1] > ca.TARGET and max(own.values()) > ca.TARGET
+    assert ca.dof_error(name, 0.0002, overrides, ca.FINE_DT_S) <= ca.TARGET
+    if overrides:  # the flanging case: the flange is hit, and a 2 ms step does not survive it
+        assert ca.reference(name, overrides, ca.FINE_DT_S).wheel_force_N["flange_normal_force_N"].max() > 50e3
+        assert ca.max_error(name, 0.002, overrides=overrides, dt_s=ca.FINE_DT_S)[0] == math.inf
+
+
+def test_the_profile_table_in_docs_coupling_md_is_the_one_these_numbers_make() -> None:
+    text = (Path(__file__).parents[1] / "docs" / "coupling.md").read_text(encoding="utf-8")
+    section = text[text.index("The profile cases at the internal step") :]
+    shown = [row for row in section.splitlines() if row.startswith("|")][: len(ca.PROFILE_CASES) + 2]
+    made = ca.profile_rows()
+    for got, want in zip(shown, made, strict=True):
+        assert re.sub(r"[-\d.e+]+", "#", got) == re.sub(r"[-\d.e+]+", "#", want), (got, want)
+        assert _numbers(got) == pytest.approx(_numbers(want), rel=0.06), (got, want)

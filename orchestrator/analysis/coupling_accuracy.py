@@ -16,6 +16,7 @@ from functools import cache
 
 from orchestrator.analysis.compare import Trace, every_signal_errors, simulate
 from orchestrator.scenario import Scenario, load_scenario, packaged_scenarios
+from vehicle_fmu.variables import DOF_NAMES
 
 LENGTH_M = 30.0  # 10 m lead-in plus 20 m of irregularity: the coupling error shows at once
 DT_S = 0.0002  # the internal Newmark step of every run (reference and co-simulation)
@@ -32,8 +33,10 @@ KNOWN_GAPS = {
     "the touch, under the 77 um static approach) are one point: gamma, the radius and C_H step in "
     "one 0.05 mm cell, the FMU's step-start linearisation misses the normal and longitudinal force "
     "there (4.3, 1.8, 0.56, 0.115 at 4, 2, 1, 0.4 ms: first order; 4.5, 2.2, 0.70, 0.13 before the "
-    "pair at ±4.98 mm became two points, 2026-12-18). Fix: a conformal-patch contact there "
-    "(docs/coupling.md)",
+    "pair at ±4.98 mm became two points, 2026-12-18). Second order once the step resolves the "
+    "jump (below 0.4 ms at an internal 0.05 ms: PROFILE_CASES), every DOF within TARGET at 0.2 ms; "
+    "the forces are beyond it even at 0.1 ms, as the reference is against itself. Fix: a "
+    "conformal-patch contact there (docs/coupling.md)",
 }
 
 
@@ -68,15 +71,22 @@ def _run_at(name: str, coupling: str, step_s: float, dt_s: float, overrides: tup
     )
 
 
-def reference(name: str, overrides: tuple[str, ...] = ()) -> Trace:
-    return run_at(name, "monolithic", REFERENCE_STEP_S, DT_S, overrides)
+def reference(name: str, overrides: tuple[str, ...] = (), dt_s: float = DT_S) -> Trace:
+    return run_at(name, "monolithic", REFERENCE_STEP_S, dt_s, overrides)
 
 
 def max_error(
-    name: str, step_s: float, coupling: str = "newmark", overrides: tuple[str, ...] = ()
+    name: str,
+    step_s: float,
+    coupling: str = "newmark",
+    overrides: tuple[str, ...] = (),
+    dt_s: float = DT_S,
 ) -> tuple[float, str]:
-    """(max error over every signal, the signal where it is) of `coupling` at `step_s`."""
-    errors = every_signal_errors(run_at(name, coupling, step_s, DT_S, overrides), reference(name, overrides))
+    """(max error over every signal, the signal where it is) of `coupling` at `step_s`, both runs
+    at the internal step `dt_s`."""
+    errors = every_signal_errors(
+        run_at(name, coupling, step_s, dt_s, overrides), reference(name, overrides, dt_s)
+    )
     worst = max(errors, key=errors.__getitem__)
     return errors[worst], worst
 
@@ -102,12 +112,59 @@ def max_error_from(
     return errors[worst], worst
 
 
-def reference_own_error(name: str, fine_dt_s: float, overrides: tuple[str, ...] = ()) -> dict[str, float]:
-    """Per signal, the monolithic reference (internal step DT_S) against itself at `fine_dt_s`:
+def reference_own_error(
+    name: str, fine_dt_s: float, overrides: tuple[str, ...] = (), dt_s: float = DT_S
+) -> dict[str, float]:
+    """Per signal, the monolithic reference (internal step `dt_s`) against itself at `fine_dt_s`:
     how far the reference resolves each signal — below it, 0.1 % against it means nothing."""
     return every_signal_errors(
-        reference(name, overrides), run_at(name, "monolithic", REFERENCE_STEP_S, fine_dt_s, overrides)
+        reference(name, overrides, dt_s), run_at(name, "monolithic", REFERENCE_STEP_S, fine_dt_s, overrides)
     )
+
+
+# The profile cases at a finer internal step (docs/coupling.md, "The tread's jump and the flange"):
+# mode1-lateral-flange as packaged (no flange contact: its tread's contact point jumps), and the
+# flanging case, its alignment raised to 14 mm so that the flanges are hit within LENGTH_M
+PROFILE_CASES = {
+    "mode1-lateral-flange": ("mode1-lateral-flange", ()),
+    "flanging (14 mm)": ("mode1-lateral-flange", ("track.lateral.amplitude_m=0.014",)),
+}
+FINE_DT_S = 5e-5
+FINE_SERIES_S = (0.002, 0.001, 0.0004, 0.0002, 0.0001)
+
+
+def profile_rows() -> list[str]:
+    """docs/coupling.md's second table: the profile cases at the internal step FINE_DT_S, the error
+    (with its signal) over FINE_SERIES_S and the reference's own error at FINE_DT_S / 2."""
+    rows = [
+        "| case | " + " | ".join(f"{1000 * h:g} ms" for h in FINE_SERIES_S) + " | orders | "
+        f"reference {1000 * FINE_DT_S:g} against {500 * FINE_DT_S:g} ms | DOFs only, 1 and 0.2 ms |",
+        "|---|" + "---|" * len(FINE_SERIES_S) + "---|---|---|",
+    ]
+    for label, (name, overrides) in PROFILE_CASES.items():
+        errors = [max_error(name, h, overrides=overrides, dt_s=FINE_DT_S) for h in FINE_SERIES_S]
+        finite = [(h, e) for h, (e, _) in zip(FINE_SERIES_S, errors, strict=True) if math.isfinite(e)]
+        own = reference_own_error(name, FINE_DT_S / 2, overrides, FINE_DT_S)
+        worst = max(own, key=own.__getitem__)
+        cells = [f"{e:.1e} ({signal})" if math.isfinite(e) else "diverged" for e, signal in errors]
+        rows.append(
+            f"| {label} | "
+            + " | ".join(cells)
+            + " | "
+            + ", ".join(f"{o:.1f}" for o in orders([e for _, e in finite], [h for h, _ in finite]))
+            + f" | {own[worst]:.1e} ({worst}) | "
+            + ", ".join(f"{dof_error(name, h, overrides, FINE_DT_S):.1e}" for h in (0.001, 0.0002))
+            + " |"
+        )
+    return rows
+
+
+def dof_error(name: str, step_s: float, overrides: tuple[str, ...] = (), dt_s: float = DT_S) -> float:
+    """`max_error` over the 25 DOFs alone (no per-wheel force)."""
+    errors = every_signal_errors(
+        run_at(name, "newmark", step_s, dt_s, overrides), reference(name, overrides, dt_s)
+    )
+    return max(errors[dof] for dof in DOF_NAMES)
 
 
 def longest_step_s(name: str) -> float | None:
@@ -126,9 +183,12 @@ def own_step_s(name: str) -> float:
     return float(load_scenario(name).run["communication_step_s"])
 
 
-def orders(errors: Sequence[float]) -> list[float]:
-    """Observed orders of a step-halving series of errors."""
-    return [math.log2(errors[k] / errors[k + 1]) for k in range(len(errors) - 1)]
+def orders(errors: Sequence[float], steps_s: Sequence[float] = SERIES_S) -> list[float]:
+    """Observed orders of a series of errors at `steps_s` (SERIES_S: step halving)."""
+    return [
+        math.log(errors[k] / errors[k + 1]) / math.log(steps_s[k] / steps_s[k + 1])
+        for k in range(len(errors) - 1)
+    ]
 
 
 def _ms(step_s: float | None) -> str:
@@ -172,6 +232,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     for row in table_rows(args.scenarios or packaged_scenarios()):
         print(row, flush=True)
+    if not args.scenarios:
+        print(f"\nThe profile cases at the internal step {1000 * FINE_DT_S:g} ms:\n", flush=True)
+        for row in profile_rows():
+            print(row, flush=True)
     return 0
 
 
