@@ -84,11 +84,22 @@ def max_error(
 ) -> tuple[float, str]:
     """(max error over every signal, the signal where it is) of `coupling` at `step_s`, both runs
     at the internal step `dt_s`."""
-    errors = every_signal_errors(
-        run_at(name, coupling, step_s, dt_s, overrides), reference(name, overrides, dt_s)
-    )
+    errors = signal_errors(name, step_s, coupling, overrides, dt_s)
     worst = max(errors, key=errors.__getitem__)
     return errors[worst], worst
+
+
+def signal_errors(
+    name: str,
+    step_s: float,
+    coupling: str = "newmark",
+    overrides: tuple[str, ...] = (),
+    dt_s: float = DT_S,
+) -> dict[str, float]:
+    """`compare.every_signal_errors` of `coupling` at `step_s` against the reference, both at `dt_s`."""
+    return every_signal_errors(
+        run_at(name, coupling, step_s, dt_s, overrides), reference(name, overrides, dt_s)
+    )
 
 
 def _from(trace: Trace, start_ns: int) -> Trace:
@@ -161,9 +172,7 @@ def profile_rows() -> list[str]:
 
 def dof_error(name: str, step_s: float, overrides: tuple[str, ...] = (), dt_s: float = DT_S) -> float:
     """`max_error` over the 25 DOFs alone (no per-wheel force)."""
-    errors = every_signal_errors(
-        run_at(name, "newmark", step_s, dt_s, overrides), reference(name, overrides, dt_s)
-    )
+    errors = signal_errors(name, step_s, "newmark", overrides, dt_s)
     return max(errors[dof] for dof in DOF_NAMES)
 
 
