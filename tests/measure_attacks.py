@@ -18,11 +18,12 @@ import numpy as np
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_security import _free_port, _process  # the tests' process helpers
+from test_security import _process  # the tests' process helpers
 
 from orchestrator.analysis.compare import trace_from_recording
 from orchestrator.errors import CommandError
 from orchestrator.run import RunOptions, execute
+from track_service.launch import free_port
 from track_service.transport import keys
 from track_service.transport import protocol as p
 from track_service.transport.security.certs import make_certificates
@@ -41,7 +42,7 @@ def main(mode: str) -> None:
     make_certificates(certs, ["track", "evil"], ["alice", "bob"])
     reference = tmp / "reference.mcap"
     assert execute(RunOptions("default", OVERRIDES, out=reference, progress=False)).ok
-    endpoint = f"{'tcp' if mode == 'open' else 'tls'}/127.0.0.1:{_free_port()}"
+    endpoint = f"{'tcp' if mode == 'open' else 'tls'}/127.0.0.1:{free_port()}"
     secure = [] if mode == "open" else ["--secure", str(certs)]
     py = [sys.executable, "-m"]
     router = [*py, "orchestrator", "router", *secure, "--listen", endpoint]

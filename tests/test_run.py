@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -368,9 +367,7 @@ def _live_children() -> set[int]:
 def test_a_run_failing_in_its_set_up_leaves_no_file_and_no_child_process(tmp_path: Path) -> None:
     # a set-up failure (here: no track service where --connect points) writes nothing — no
     # recording, no directory for it — and leaves no process behind
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]  # nothing listens there once closed
+    port = free_port()  # nothing listens there once closed
     out = tmp_path / "new-dir" / "never.mcap"
     before = _live_children()
     with pytest.raises(CommandError, match="track service at"):

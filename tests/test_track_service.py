@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import signal
-import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,6 +16,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from track_service.launch import service_process
 from track_service.physics.contact import RAIL_WEIGHTS
 from track_service.result import ARRAY_FIELDS, BOOL_FIELDS, ContactResult
 from track_service.transport import keys
@@ -90,12 +90,6 @@ def assert_bitwise_equal(got: ContactResult, want: ContactResult) -> None:
         g = np.asarray(getattr(got, name))
         w = np.asarray(getattr(want, name), dtype=dtype)
         assert g.dtype == dtype and g.tobytes() == w.tobytes(), name
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class RawPeer:
@@ -388,19 +382,10 @@ def test_timeout_when_the_service_stops_answering(session: zenoh.Session) -> Non
 # ---------------------------------------------------------------- its own process
 
 
-def start_service_process(*args: str) -> tuple[subprocess.Popen[str], str]:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+def own_process(*args: str) -> contextlib.AbstractContextManager[tuple[str, subprocess.Popen[str]]]:
+    """(endpoint, process) of a track service of its own, this tree's, once it listens."""
     env = dict(os.environ, PYTHONPATH=str(REPO), RUST_LOG="error")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "track_service", "--listen", endpoint, *args],
-        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    assert proc.stdout is not None and proc.stderr is not None
-    banner = proc.stdout.readline()  # printed once it serves
-    if f"listening on {endpoint}" not in banner:
-        proc.kill()
-        pytest.fail(f"unexpected banner {banner!r}; stderr: {proc.stderr.read()}")
-    return proc, endpoint
+    return service_process(args, env=env, cwd=str(REPO))
 
 
 def stop_on(proc: subprocess.Popen[str], sig: signal.Signals) -> None:
@@ -414,8 +399,7 @@ def stop_on(proc: subprocess.Popen[str], sig: signal.Signals) -> None:
 
 def test_service_in_its_own_process_and_sigint_stops_it() -> None:
     model = real_model()
-    proc, endpoint = start_service_process()
-    try:
+    with own_process() as (endpoint, proc):
         config = model_config()
         direct = model.TrackModel.from_config(config)
         with (
@@ -429,19 +413,14 @@ def test_service_in_its_own_process_and_sigint_stops_it() -> None:
                 got = client.contact(step, t0, t1, disp, vel)
                 assert_bitwise_equal(got, direct.evaluate(step, p.ns_to_s(t0), p.ns_to_s(t1), disp, vel))
         stop_on(proc, signal.SIGINT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
 
 
 def test_sigterm_stops_the_service_process_and_its_token_goes() -> None:
-    proc, endpoint = start_service_process("--run-id", "term-run")
     # The watcher is a peer: a connect-only session defaults to client mode, and a client whose
     # only link is the peer that closes can miss that peer's last DELETE (seen 2 of 5 times).
-    watcher = build_config(connect=[endpoint])
-    watcher.insert_json5("mode", '"peer"')
-    try:
+    with own_process("--run-id", "term-run") as (endpoint, proc):
+        watcher = build_config(connect=[endpoint])
+        watcher.insert_json5("mode", '"peer"')
         with (
             open_session(watcher) as session,
             TrackClient(session, "term-run", TIMEOUT_S) as client,
@@ -454,10 +433,6 @@ def test_sigterm_stops_the_service_process_and_its_token_goes() -> None:
             stop_on(proc, signal.SIGTERM)
             assert gone.get(timeout=TIMEOUT_S) == zenoh.SampleKind.DELETE
             watch.undeclare()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
 
 
 def test_a_run_goes_on_at_its_step_after_configure_and_through_a_restart_of_its_service(
