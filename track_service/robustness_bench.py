@@ -114,14 +114,7 @@ def _sessions(endpoint: str, n: int) -> int:
 
 def _runs(session: zenoh.Session, n: int) -> list[float]:
     """`n` runs one after the other (configure, 5 steps, close); each configure's ms."""
-    out = []
-    for i in range(n):
-        with TrackClient(session, f"many{i}", timeout_s=30.0) as client:
-            start = time.perf_counter()
-            client.configure(NORMAL)
-            out.append((time.perf_counter() - start) * 1e3)
-            _steps(client, 5)
-    return out
+    return [_normal_run(session, f"many{i}", 5)[0] for i in range(n)]
 
 
 def _load(endpoint: str, kind: str, target: str, seconds: float, bands: int | None = None) -> int:

@@ -108,9 +108,6 @@ class BucketsByKey:
                 self._buckets.move_to_end(key)
             return bucket.take(now)
 
-    def __len__(self) -> int:
-        return len(self._buckets)
-
 
 def lower_priority(nice: int) -> None:
     """Raise the calling thread's nice value by `nice` (Linux: setpriority on a thread id acts

@@ -171,7 +171,7 @@ MAX_ERROR_TEXT = 4096
 MAX_STEP_NS = 100_000_000
 ERROR_CODE = struct.Struct("<I")
 # The largest message the protocol ever sends: a configure request of MAX_JSON_BODY (a contact
-# reply is 2288 B, an error reply at most 48 + 4 + MAX_ERROR_TEXT).
+# reply is 48 + 8 × BUFFER_SIZE = 2608 B, an error reply at most 48 + 4 + MAX_ERROR_TEXT).
 LARGEST_MESSAGE = HEADER_SIZE + MAX_JSON_BODY
 
 

@@ -92,13 +92,13 @@ class _Run:
     reply_encoder: p.ContactReplyEncoder
     irregularity_encoder: p.IrregularityEncoder
     request_reader: p.ContactRequestReader
+    bucket: TokenBucket  # the run's rate bound
+    malformed: TokenBucket  # ... of its malformed requests
     last_step: int | None = None  # last step answered since configure
     last_time_ns: int = 0
     last_end_time_ns: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
     irregularity_watch: MatchingFlag | None = None  # anyone subscribed to the irregularity?
-    bucket: TokenBucket = field(default_factory=lambda: TokenBucket(1.0, 1))  # the run's rate bound
-    malformed: TokenBucket = field(default_factory=lambda: TokenBucket(1.0, 1))  # ... of malformed ones
     last_active: float = field(default_factory=time.monotonic)  # last request or configure
     in_contact: np.ndarray = field(default_factory=lambda: np.empty((4, 2), dtype=np.bool_))
     keys: RunKeys | None = None  # secure mode: the run's MAC keys from its configure exchange
