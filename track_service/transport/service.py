@@ -233,7 +233,8 @@ class TrackService:
         self._configure_pool = ThreadPoolExecutor(
             limits.configure_workers, "railcosim configure", lower_priority, (limits.configure_nice,)
         )
-        self._pending_configures = 0  # queued or being served; under _lock
+        # one slot per configure queued or being served
+        self._configure_slots = threading.BoundedSemaphore(limits.max_pending_configures)
         # one run's configures one at a time, in order (striped: bounded however many run ids)
         self._configure_locks = [threading.Lock() for _ in range(16)]
         self.patterns = (
@@ -369,13 +370,9 @@ class TrackService:
         if not self._configure_rates.take(run_id, time.monotonic()):
             rate = self.limits.configures_per_s
             refusal = (p.ErrorCode.RATE_LIMITED, f"run {run_id!r}: more than {rate:g} configures a second")
-        else:
-            with self._lock:
-                if self._pending_configures >= self.limits.max_pending_configures:
-                    n = self.limits.max_pending_configures
-                    refusal = (p.ErrorCode.OVERLOADED, f"{n} configures are waiting already; try again")
-                elif not self._closed:
-                    self._pending_configures += 1
+        elif not self._configure_slots.acquire(blocking=False):
+            n = self.limits.max_pending_configures
+            refusal = (p.ErrorCode.OVERLOADED, f"{n} configures are waiting already; try again")
         if refusal is not None:
             with query:
                 query.reply_err(p.encode_error(run_id, *refusal))
@@ -383,6 +380,7 @@ class TrackService:
         try:
             self._configure_pool.submit(self._configure, query, run_id)
         except RuntimeError:  # closing: the pool takes nothing more
+            self._configure_slots.release()
             with query:
                 query.reply_err(p.encode_error(run_id, p.ErrorCode.OVERLOADED, "the service is closing"))
 
@@ -397,8 +395,7 @@ class TrackService:
                     msg = f"configure failed: {type(exc).__name__}: {exc}"
                     query.reply_err(p.encode_error(run_id, p.ErrorCode.MODEL_FAILED, msg))
         finally:
-            with self._lock:
-                self._pending_configures -= 1
+            self._configure_slots.release()
 
     def _configure_run(self, query: zenoh.Query, run_id: str) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
