@@ -14,10 +14,17 @@ earlier choice) they are missed by up to 3.6 times it (docs/contact.md).
 
 from __future__ import annotations
 
-import numpy as np
-from scipy.optimize import brentq
+from functools import cache
 
-_GAUSS = np.polynomial.legendre.leggauss(400)
+import numpy as np
+
+from track_service.physics.numerics import brentq
+
+
+@cache
+def _gauss() -> tuple[np.ndarray, np.ndarray]:
+    """400-point Gauss–Legendre nodes and weights on [−1, 1] (built on first use: ~1 s)."""
+    return np.polynomial.legendre.leggauss(400)
 
 
 def _primitive(y: np.ndarray, dr: np.ndarray) -> np.ndarray:
@@ -108,7 +115,7 @@ def equivalent_conicity_of_delta_r(
             f"amplitude {a * 1e3:g} mm is outside the table ({y[0] * 1e3:g} to {y[-1] * 1e3:g} mm)"
         )
     ya, yb = _centre(y, dr)
-    nodes, weights = _GAUSS
+    nodes, weights = _gauss()
     if method == "harmonic":
         y0 = 0.5 * (ya + yb)
         theta = np.pi * (nodes + 1.0)  # [0, 2π]
@@ -150,7 +157,8 @@ def equivalent_conicity_of_delta_r(
     def level(u: float) -> float:  # u ∈ [0, 1] → [S_min, top], exactly top at 1
         return top if u >= 1.0 else S_min + u * span
 
-    C = level(brentq(lambda u: excess(level(u)), 0.0, 1.0, xtol=1e-15, rtol=1e-14))
+    # the project's brentq, SciPy's bit for bit (its default maxiter): SciPy costs 0.45 s to import
+    C = level(brentq(lambda u: excess(level(u)), 0.0, 1.0, xtol=1e-15, rtol=1e-14, maxiter=100))
     y_min, y_max = turning_points(C)
     c, h = 0.5 * (y_max + y_min), 0.5 * (y_max - y_min)
     theta = 0.5 * np.pi * nodes  # y = c + h sin θ, θ ∈ (−π/2, π/2): regular at the turning points

@@ -72,7 +72,7 @@ def profile_rules(values: Mapping[str, Any], path: str) -> None:
     profile = values.get("profile")
     if not isinstance(profile, Mapping):
         return
-    from track_service.physics.wheel_rail_geometry import parse_inclination  # SciPy: only here
+    from track_service.physics.wheel_rail_geometry import parse_inclination  # numpy-heavy: only here
 
     where = f"{path}.profile"
     if "flange_thickness_mm" in profile and str(profile.get("wheel", "S1002")).upper() != "S1002":
