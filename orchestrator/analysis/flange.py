@@ -23,14 +23,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from orchestrator.analysis.indices import nadal_limit_at, wheel_forces_N
 from orchestrator.cosim.coupling import WS, StepRecord
 from track_service.physics.parameters import ContactParameters
 from track_service.result import FIELD_SLICES
 
 if TYPE_CHECKING:
     from orchestrator.scenario import Scenario
-
-_SIDE_SIGN = np.array([1.0, -1.0])
 
 
 class DerailmentError(RuntimeError):
@@ -40,6 +39,13 @@ class DerailmentError(RuntimeError):
 def flange_reach_m(params: ContactParameters) -> float | None:
     """The lateral displacement past which the flange no longer holds the wheelset (module
     docstring); None for the conical tread (no flange)."""
+    limits = _flange_limits_m(params)
+    return None if limits is None else limits[1]
+
+
+def _flange_limits_m(params: ContactParameters) -> tuple[float, float] | None:
+    """(the flange clearance to the left, the smallest y where the flange touches (rigid); the
+    flange's reach); None for the conical tread."""
     if params.profile is None:
         return None
     from track_service.physics import contact as c
@@ -51,25 +57,25 @@ def flange_reach_m(params: ContactParameters) -> float | None:
     y = table.y_m
     gamma = table.table[:, c.P_POINTS + c.P_WIDTH * c.P_FLANGE + c.P_GAMMA]  # left wheel's flange point
     past = np.flatnonzero((y > clearance) & (gamma < FLANGE_ANGLE_RAD))
-    return float(y[past[0]]) if past.size else float(y[-1])
+    return clearance, float(y[past[0]]) if past.size else float(y[-1])
 
 
-def _clearance_m(params: ContactParameters) -> float | None:
-    """The flange clearance to the left (the smallest y where the flange touches, rigid)."""
-    if params.profile is None:
-        return None
-    from track_service.physics.profile_contact import build_table
-
-    return build_table(params).flange_clearance_m[0]
+# where a step's values are: the wheelsets' y in the FMU outputs, the rails' lateral irregularity
+# under the left and right wheel in the contact buffer (irregularity_m is [wheelset, side, (z, y)])
+_WS_Y = np.arange(WS.start, WS.stop)[1::4]
+_IRREGULARITY = np.arange(FIELD_SLICES["irregularity_m"].start, FIELD_SLICES["irregularity_m"].stop)
+_LEFT_Y, _RIGHT_Y = _IRREGULARITY[1::4], _IRREGULARITY[3::4]
+_FLANGE_IN = FIELD_SLICES["flange_in_contact"]
 
 
 class FlangeMonitor:
     """Flange contact statistics of a run and its derailment check (module docstring)."""
 
-    def __init__(self, params: ContactParameters, step_s: float, friction: float | None = None) -> None:
-        self.reach_m = flange_reach_m(params)
-        self.clearance_m = _clearance_m(params)
-        self.friction = params.friction_coefficient if friction is None else friction
+    def __init__(self, params: ContactParameters, step_s: float) -> None:
+        limits = _flange_limits_m(params)
+        self.clearance_m: float | None = None if limits is None else limits[0]
+        self.reach_m: float | None = None if limits is None else limits[1]
+        self.friction = params.friction_coefficient
         self.step_s = step_s
         self.first_s: float | None = None
         self.steps = np.zeros(4, dtype=np.int64)  # steps with a flange touching, per wheelset
@@ -80,57 +86,48 @@ class FlangeMonitor:
         self.max_ratio = 0.0
         self.max_y_rel_m = 0.0
         self._touching = np.zeros((4, 2), dtype=bool)
-        self._derailed = False
 
     def step_finished(self, record: StepRecord) -> None:
         values = record.contact_at_start.buffer()
+        # the track's centre line under each wheelset at t_n (contact.py's y_o without the roll term)
+        y_rel = record.outputs[_WS_Y] - (values[_LEFT_Y] + values[_RIGHT_Y]) / 2.0
+        largest = float(np.abs(y_rel).max())
+        self.max_y_rel_m = max(self.max_y_rel_m, largest)
+        if values[_FLANGE_IN].any():
+            self._flange_contact(record.time_ns * 1e-9, values)
+        else:
+            self._touching[:] = False
+        if self.reach_m is not None and largest > self.reach_m:
+            w = int(np.flatnonzero(np.abs(y_rel) > self.reach_m)[0])
+            raise DerailmentError(
+                f"wheelset{w + 1} derailed at t = {record.time_ns * 1e-9:.4f} s: lateral displacement "
+                f"{y_rel[w] * 1e3:+.2f} mm from the track centre, beyond the flange's reach "
+                f"±{self.reach_m * 1e3:.2f} mm (flange climb)"
+            )
+
+    def _flange_contact(self, t: float, values: np.ndarray) -> None:
+        """A step with a flange touching: its onsets, force and Nadal ratio."""
 
         def field(name: str) -> np.ndarray:
             return values[FIELD_SLICES[name]].reshape(4, 2)
 
         flange = field("flange_in_contact") > 0.5
-        irregularity = values[FIELD_SLICES["irregularity_m"]].reshape(4, 2, 2)
-        # the track's centre line under each wheelset at t_n (contact.py's y_o without the roll term)
-        y_rel = record.outputs[WS].reshape(4, 4)[:, 1] - irregularity[:, :, 1].mean(axis=1)
-        self.max_y_rel_m = max(self.max_y_rel_m, float(np.abs(y_rel).max()))
-        if flange.any():
-            t = record.time_ns * 1e-9
-            if self.first_s is None:
-                self.first_s = t
-            self.contacts += int((flange & ~self._touching).sum())
-            self.steps += flange.any(axis=1)
-            n_f, f_f, g_f = (
-                field("flange_normal_force_N"),
-                field("flange_lateral_force_N"),
-                field("flange_contact_angle_rad"),
-            )
-            n_t, f_t, g_t = field("normal_force_N"), field("lateral_force_N"), field("contact_angle_rad")
-            self.max_force_N = max(self.max_force_N, float(n_f[flange].max()))
-            s = _SIDE_SIGN
-            y = -s * np.sin(g_f) * n_f + np.cos(g_f) * f_f - s * np.sin(g_t) * n_t + np.cos(g_t) * f_t
-            q = np.cos(g_f) * n_f + s * np.sin(g_f) * f_f + np.cos(g_t) * n_t + s * np.sin(g_t) * f_t
-            yq = np.abs(y[flange]) / np.maximum(q[flange], 1.0)
-            tan_g = np.tan(g_f[flange])
-            limit = (tan_g - self.friction) / (1.0 + self.friction * tan_g)
-            ratio = yq / limit
-            k = int(np.argmax(ratio))
-            if ratio[k] > self.max_ratio:
-                self.max_ratio, self.max_yq, self.max_yq_limit = (
-                    float(ratio[k]),
-                    float(yq[k]),
-                    float(limit[k]),
-                )
+        if self.first_s is None:
+            self.first_s = t
+        self.contacts += int((flange & ~self._touching).sum())
+        self.steps += flange.any(axis=1)
+        self.max_force_N = max(self.max_force_N, float(field("flange_normal_force_N")[flange].max()))
+        q, y = wheel_forces_N(
+            *(field(name) for name in ("normal_force_N", "lateral_force_N", "contact_angle_rad")),
+            *(field(f"flange_{name}") for name in ("normal_force_N", "lateral_force_N", "contact_angle_rad")),
+        )
+        yq = np.abs(y[flange]) / np.maximum(q[flange], 1.0)
+        limit = nadal_limit_at(field("flange_contact_angle_rad")[flange], self.friction)
+        ratio = yq / limit
+        k = int(np.argmax(ratio))
+        if ratio[k] > self.max_ratio:
+            self.max_ratio, self.max_yq, self.max_yq_limit = float(ratio[k]), float(yq[k]), float(limit[k])
         self._touching = flange
-        if self.reach_m is not None and not self._derailed:
-            over = np.flatnonzero(np.abs(y_rel) > self.reach_m)
-            if over.size:
-                self._derailed = True
-                w = int(over[0])
-                raise DerailmentError(
-                    f"wheelset{w + 1} derailed at t = {record.time_ns * 1e-9:.4f} s: lateral displacement "
-                    f"{y_rel[w] * 1e3:+.2f} mm from the track centre, beyond the flange's reach "
-                    f"±{self.reach_m * 1e3:.2f} mm (flange climb)"
-                )
 
     def summary(self) -> dict[str, Any]:
         return {

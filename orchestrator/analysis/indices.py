@@ -83,7 +83,12 @@ _Z_ACCEL, _ROLL_ACCEL, _PITCH_ACCEL, _ROLL = (
 
 def nadal_limit(flange_angle_deg: float = 70.0, friction: float = 0.36) -> float:
     """Nadal's flange-climb limit (Y/Q)_lim = tan(γ − arctan μ) = (tan γ − μ)/(1 + μ tan γ)."""
-    return math.tan(math.radians(flange_angle_deg) - math.atan(friction))
+    return float(nadal_limit_at(math.radians(flange_angle_deg), friction))
+
+
+def nadal_limit_at(flange_angle_rad: np.ndarray | float, friction: float) -> np.ndarray:
+    """`nadal_limit` at flange contact angles in radians (any shape)."""
+    return np.tan(np.asarray(flange_angle_rad) - math.atan(friction))
 
 
 def wheel_forces_N(
