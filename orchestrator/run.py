@@ -29,7 +29,7 @@ from orchestrator.cosim.observers import (
     StepObserver,
 )
 from orchestrator.errors import CommandError
-from orchestrator.scenario import Scenario, ScenarioError, load_scenario
+from orchestrator.scenario import MPS_TO_KMH, Scenario, ScenarioError, load_scenario
 from orchestrator.stop import Stopped, StopSignals
 from orchestrator.stop import describe as describe_stop
 from orchestrator.version import package_version
@@ -704,7 +704,7 @@ def format_summary(result: RunResult) -> str:
     resumed_s = (result.resumed_from_step or 0) * s.step_ns * 1e-9  # what this process did not do
     lines = [
         f"{s.name}: {s.run['speed_kmh']:g}"
-        + (f" → {s.final_speed_mps * 3.6:.1f}" if s.acceleration_mps2 != 0.0 else "")
+        + (f" → {s.final_speed_mps * MPS_TO_KMH:.1f}" if s.acceleration_mps2 != 0.0 else "")
         + f" km/h over {s.run['track_length_m']:g} m, "
         f"coupling {s.coupling}, H = {s.run['communication_step_s'] * 1e3:g} ms "
         f"x {s.run['substeps']} substeps",

@@ -26,7 +26,8 @@ else:  # pragma: no cover
 # Irregularities fade in over this length ahead of the front wheelset, so a run starts in static
 # equilibrium on undisturbed track and meets the irregularity without a jump (docs/scenarios.md).
 DEFAULT_LEAD_IN_M = 10.0
-KMH_TO_MPS = 1.0 / 3.6
+MPS_TO_KMH = 3.6
+KMH_TO_MPS = 1.0 / MPS_TO_KMH
 DEFAULT_SCENARIO = "default"
 
 

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import find_peaks
 
-KMH_PER_MPS = 3.6
+from orchestrator.scenario import KMH_TO_MPS, MPS_TO_KMH
 
 
 class RampError(ValueError):
@@ -76,7 +76,7 @@ def ramp_critical_speed(
     ln_max = c0 - c1 * c1 / (4.0 * c2)
 
     def speed_kmh(time: float) -> float:
-        return (start_speed_mps + acceleration_mps2 * time) * KMH_PER_MPS
+        return (start_speed_mps + acceleration_mps2 * time) * MPS_TO_KMH
 
     return RampCriticalSpeed(
         critical_speed_kmh=speed_kmh(t_max),
@@ -88,16 +88,21 @@ def ramp_critical_speed(
     )
 
 
-def ramp_from_recording(path: str | Path, wheelset: int = 1) -> RampCriticalSpeed:
+def ramp_from_recording(
+    path: str | Path, wheelset: int = 1, metadata: dict[str, Any] | None = None
+) -> RampCriticalSpeed:
     """`ramp_critical_speed` of a recorded run: wheelset `wheelset`'s y from /vehicle/wheelset<n>,
-    the ramp from the scenario the recording keeps (run.speed_kmh, speed_rate_kmh_per_s)."""
+    the ramp from the scenario the recording keeps (run.speed_kmh, speed_rate_kmh_per_s), from its
+    `metadata` (`read_json_metadata`) if the caller has read it already."""
     from orchestrator.recording import read_json_metadata, read_recording
 
     topic = f"/vehicle/wheelset{wheelset}"
-    run: dict[str, Any] = read_json_metadata(path).get("scenario", {}).get("run", {})
+    meta = read_json_metadata(path) if metadata is None else metadata
+    run: dict[str, Any] = meta.get("scenario", {}).get("run", {})
     if not run.get("speed_rate_kmh_per_s"):
         raise RampError(f"{path}: its scenario has no run.speed_rate_kmh_per_s (not a speed-ramp run)")
-    v0, a = run["speed_kmh"] / KMH_PER_MPS, run["speed_rate_kmh_per_s"] / KMH_PER_MPS
+    # as the run had them (Scenario.speed_mps, acceleration_mps2)
+    v0, a = run["speed_kmh"] * KMH_TO_MPS, run["speed_rate_kmh_per_s"] * KMH_TO_MPS
     data = read_recording(path, [topic]).get(topic)
     if data is None:
         raise RampError(f"{path}: no {topic} topic")

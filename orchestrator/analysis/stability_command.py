@@ -24,13 +24,12 @@ from orchestrator.analysis.stability import (
 )
 from orchestrator.errors import CommandError
 from orchestrator.recording.reader import RecordingFormatError, read_json_metadata
-from orchestrator.scenario import KMH_TO_MPS, ScenarioError, load_scenario, validate
+from orchestrator.scenario import KMH_TO_MPS, MPS_TO_KMH, ScenarioError, load_scenario, validate
 from track_service.physics.parameters import ContactParameters
 from vehicle_fmu.modal import dominant_dofs, fmu_matrices
 from vehicle_fmu.runtime import VehicleFMUError
 from vehicle_fmu.variables import DOF_NAMES, N_WHEELSETS, PARAMETERS
 
-MPS_TO_KMH = 3.6
 GRAVITY_DEFAULT = next(p.default for p in PARAMETERS if p.name == "gravity")
 
 
@@ -263,10 +262,10 @@ def run_stability(
     with_response: bool = False,
     ramp_path: Path | None = None,
 ) -> int:
-    ramp = None if ramp_path is None else _ramp(ramp_path)
+    ramp, recorded = (None, None) if ramp_path is None else _ramp(ramp_path)
     try:
-        if ramp is not None and scenario_name is None:  # the recorded run's own vehicle and contact
-            scenario = validate(read_json_metadata(ramp_path)["scenario"], str(ramp_path))  # type: ignore[arg-type]
+        if recorded is not None and scenario_name is None:  # the recorded run's own vehicle and contact
+            scenario = validate(recorded["scenario"], str(ramp_path))
         else:
             scenario = load_scenario(scenario_name)
     except ScenarioError as exc:
@@ -325,11 +324,13 @@ def run_stability(
     return 0
 
 
-def _ramp(path: Path) -> RampCriticalSpeed:
-    """The speed-ramp critical speed of a recorded run (orchestrator/analysis/ramp.py)."""
+def _ramp(path: Path) -> tuple[RampCriticalSpeed, dict[str, Any]]:
+    """The speed-ramp critical speed of a recorded run (orchestrator/analysis/ramp.py), and the
+    recording's metadata (read once)."""
     if not path.is_file():
         raise CommandError(f"--ramp: no such recording: {path}")
     try:
-        return ramp_from_recording(path)
+        metadata = read_json_metadata(path)
+        return ramp_from_recording(path, metadata=metadata), metadata
     except (RampError, RecordingFormatError) as exc:
         raise CommandError(f"--ramp: {exc}") from None
