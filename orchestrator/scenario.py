@@ -194,18 +194,6 @@ def _check_track_and_contact(scenario: Scenario) -> None:
         raise ScenarioError(str(exc).strip("'\"")) from None
 
 
-# A scenario's wheel–rail contact when its [contact] has no `profile`: S1002 wheels on 60E1 rails
-# inclined 1:40, standard gauge (docs/scenarios.md); `profile = "conical"` is the linearised cone
-# the paper's mode scenarios use.
-DEFAULT_PROFILE: dict[str, Any] = {
-    "wheel": "S1002",
-    "rail": "60E1",
-    "inclination": "1:40",
-    "gauge_mm": 1435.0,
-    "back_to_back_mm": 1360.0,
-}
-
-
 def validate(data: Mapping[str, Any], source: str) -> Scenario:
     """Check `data` against orchestrator/schemas/scenario.schema.json, fill its defaults, then the
     few rules between keys and the track service's own checks."""
@@ -215,14 +203,10 @@ def validate(data: Mapping[str, Any], source: str) -> Scenario:
         resolved = resolve(data, "scenario.schema.json")
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
-    if resolved["run"].get("speed_rate_kmh_per_s", 0.0) != 0.0:
-        from track_service.physics.model import ramp_duration_s
-
-        run = resolved["run"]
+    scenario = Scenario(resolved, source)
+    if scenario.acceleration_mps2 != 0.0:
         try:
-            ramp_duration_s(
-                run["speed_kmh"] * KMH_TO_MPS, run["speed_rate_kmh_per_s"] * KMH_TO_MPS, run["track_length_m"]
-            )
+            _ = scenario.duration_s  # a ramp that stops before the track's end raises
         except ValueError as exc:
             raise ScenarioError(f"run.speed_rate_kmh_per_s: {exc}") from None
     step_ns = resolved["run"]["communication_step_s"] * 1e9
@@ -232,9 +216,11 @@ def validate(data: Mapping[str, Any], source: str) -> Scenario:
             f"{resolved['run']['communication_step_s']!r}"
         )
     _vehicle_checks(resolved["vehicle"])
-    # real profiles unless the scenario names the conical tread (docs/scenarios.md, 2026-12-18)
-    resolved["contact"].setdefault("profile", copy.deepcopy(DEFAULT_PROFILE))
-    scenario = Scenario(resolved, source)
+    # real profiles unless the scenario names the conical tread (docs/scenarios.md, 2026-12-18):
+    # S1002 wheels on 60E1 rails inclined 1:40, standard gauge, ProfileSpec's defaults
+    from track_service.physics.parameters import ProfileSpec
+
+    resolved["contact"].setdefault("profile", ProfileSpec().as_mapping())
     _check_track_and_contact(scenario)
     return scenario
 
