@@ -15,7 +15,7 @@ import numpy as np
 from orchestrator.cosim.coupling import StepRecord
 from orchestrator.run import RunOptions, execute
 from orchestrator.scenario import Scenario
-from track_service.result import ARRAY_FIELDS
+from track_service.result import ARRAY_FIELDS, BUFFER_SIZE, FIELD_SLICES
 from vehicle_fmu import variables as v
 
 # the signals the coupling is judged on: name -> DOF indices (normal forces handled apart)
@@ -58,29 +58,31 @@ class Trace:
 
 
 class TraceObserver:
-    """Collects a run's displacements and normal forces, step by step (a run observer)."""
+    """Collects a run's displacements and per-wheel forces, step by step (a run observer): the
+    contact buffer of each step (its ContactResult is never made), cut into fields at the end."""
 
     def __init__(self) -> None:
         self.time_ns: list[int] = []
         self.displacement: list[np.ndarray] = []
-        self.normal_force_N: list[np.ndarray] = []
-        self.wheel_force_N: dict[str, list[np.ndarray]] = {name: [] for name in WHEEL_FORCE_FIELDS}
+        self.contact: list[np.ndarray] = []  # ContactResult.buffer() of each step (copies)
 
     def step_finished(self, record: StepRecord) -> None:
         self.time_ns.append(record.time_ns)
         self.displacement.append(record.outputs[: v.N_DOF].copy())
-        contact = record.contact
-        self.normal_force_N.append(np.array(contact.normal_force_N))
-        for name, values in self.wheel_force_N.items():
-            values.append(np.array(getattr(contact, name)))
+        self.contact.append(record.contact_at_start.buffer().copy())
 
     def trace(self, status: str) -> Trace:
+        buffers = np.array(self.contact).reshape(-1, BUFFER_SIZE)
+
+        def wheel_field(name: str) -> np.ndarray:
+            return buffers[:, FIELD_SLICES[name]].reshape(-1, 4, 2)
+
         return Trace(
             np.array(self.time_ns, dtype=np.int64),
             np.array(self.displacement).reshape(-1, v.N_DOF),
-            np.array(self.normal_force_N).reshape(-1, 4, 2),
+            wheel_field("normal_force_N"),
             status,
-            {name: np.array(values).reshape(-1, 4, 2) for name, values in self.wheel_force_N.items()},
+            {name: wheel_field(name) for name in WHEEL_FORCE_FIELDS},
         )
 
 
