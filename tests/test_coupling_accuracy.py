@@ -72,7 +72,7 @@ def test_newmark_error_shrinks_with_the_step_at_the_expected_order(references, n
     errors = [
         max(relative_errors(_run(name, "newmark", h), reference).values()) for h in (0.004, 0.002, 0.001)
     ]
-    orders = [math.log2(errors[i] / errors[i + 1]) for i in range(2)]
+    orders = ca.orders(errors)  # ca.SERIES_S: 4, 2, 1 ms
     print(f"\n{name}: errors {errors}, observed orders {orders}")
     assert errors[0] > errors[1] > errors[2]
     assert all(order > expected_order - 0.3 for order in orders)

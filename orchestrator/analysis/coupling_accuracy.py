@@ -95,11 +95,15 @@ def signal_errors(
     coupling: str = "newmark",
     overrides: tuple[str, ...] = (),
     dt_s: float = DT_S,
+    start_s: float = 0.0,
 ) -> dict[str, float]:
-    """`compare.every_signal_errors` of `coupling` at `step_s` against the reference, both at `dt_s`."""
-    return every_signal_errors(
-        run_at(name, coupling, step_s, dt_s, overrides), reference(name, overrides, dt_s)
-    )
+    """`compare.every_signal_errors` of `coupling` at `step_s` against the reference, both at `dt_s`,
+    over the run from `start_s` on (amplitudes too; e.g. after a start's transient)."""
+    run, ref = run_at(name, coupling, step_s, dt_s, overrides), reference(name, overrides, dt_s)
+    if start_s > 0.0:
+        start_ns = round(start_s * 1e9)
+        run, ref = _from(run, start_ns), _from(ref, start_ns)
+    return every_signal_errors(run, ref)
 
 
 def _from(trace: Trace, start_ns: int) -> Trace:
@@ -114,11 +118,7 @@ def max_error_from(
     name: str, step_s: float, start_s: float, overrides: tuple[str, ...] = ()
 ) -> tuple[float, str]:
     """`max_error` over the run from `start_s` on (amplitudes too), e.g. after a start's transient."""
-    start_ns = round(start_s * 1e9)
-    errors = every_signal_errors(
-        _from(run_at(name, "newmark", step_s, DT_S, overrides), start_ns),
-        _from(reference(name, overrides), start_ns),
-    )
+    errors = signal_errors(name, step_s, "newmark", overrides, DT_S, start_s)
     worst = max(errors, key=errors.__getitem__)
     return errors[worst], worst
 
