@@ -590,13 +590,17 @@ def _run_scenario(
 def initial_offset(parameters: dict[str, float]) -> np.ndarray:
     """A scenario's `initial.<dof>` displacements (25,): a run starts displaced by them from the
     static equilibrium (e.g. a wheelset's yaw, to kick its hunting: docs/stability.md)."""
-    return np.array([parameters.get(f"initial.{dof}", 0.0) for dof in v.DOF_NAMES])
+    return _initial(parameters, "")
 
 
 def initial_velocity(parameters: dict[str, float]) -> np.ndarray:
     """A scenario's `initial.<dof>_rate` velocities (25,): the FMU, the contact at t_0 and the
     monolithic reference all start from them."""
-    return np.array([parameters.get(f"initial.{dof}_rate", 0.0) for dof in v.DOF_NAMES])
+    return _initial(parameters, "_rate")
+
+
+def _initial(parameters: dict[str, float], suffix: str) -> np.ndarray:
+    return np.array([parameters.get(f"initial.{dof}{suffix}", 0.0) for dof in v.DOF_NAMES])
 
 
 def make_simulator(
