@@ -101,16 +101,18 @@ class TrackModel:
         (ValueError naming the time), not run backwards."""
         if self.acceleration_mps2 == 0.0:
             return self.speed_mps
-        return float(self.speeds_at_mps(np.asarray(time_s, dtype=float)))
+        # per step on the service's path: scalar arithmetic, the same floats as speeds_at_mps
+        speed = self.speed_mps + self.acceleration_mps2 * float(time_s)
+        if speed < 0.0:
+            raise _reversed(speed, float(time_s))
+        return speed
 
     def speeds_at_mps(self, times_s: np.ndarray) -> np.ndarray:
         """`speed_at_mps` at each of `times_s` (the monolithic reference's substeps)."""
         speeds = self.speed_mps + self.acceleration_mps2 * times_s
         if speeds.size and speeds.min() < 0.0:
             i = int(np.argmin(speeds))
-            raise ValueError(
-                f"the speed ramp reaches {speeds.flat[i]:.6g} m/s < 0 at t = {np.ravel(times_s)[i]:g} s"
-            )
+            raise _reversed(float(speeds.flat[i]), float(np.ravel(times_s)[i]))
         return speeds
 
     def track_position_m(self, time_s: float) -> np.ndarray:
@@ -308,3 +310,8 @@ def on_track_stiffness(
     dq = model.static_relative_displacement(wheel_load_N)
     c = model.evaluate_relative(dq, np.zeros((4, 4)))
     return -c.stiffness_jacobian[0], -c.damping_jacobian[0]
+
+
+def _reversed(speed_mps: float, time_s: float) -> ValueError:
+    """The error of a speed ramp that would stop or reverse (TrackModel.speed_at_mps)."""
+    return ValueError(f"the speed ramp reaches {speed_mps:.6g} m/s < 0 at t = {time_s:g} s")
