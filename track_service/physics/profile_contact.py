@@ -74,22 +74,19 @@ class ProfileTable:
     table: np.ndarray
     constants: np.ndarray
     y_m: np.ndarray
-    split_s_m: float | None  # where the flange begins on the wheel (None: no flange)
     flange_clearance_m: tuple[float, float]  # first flange touch to the left (+), right (−)
-    build_s: float
 
 
 @lru_cache(maxsize=8)
 def build_table(params: ContactParameters) -> ProfileTable:
     """The table for `params.profile` (not None); a few seconds, cached per parameters."""
-    import time
-
     from track_service.physics.profiles import rail_named, wheel_named
     from track_service.physics.wheel_rail_geometry import (
         contact_geometry,
         flange_contact_onset_m,
         flange_split_s_m,
         parse_inclination,
+        pose_gaps,
         region_points,
         tread_split_s_m,
     )
@@ -97,7 +94,6 @@ def build_table(params: ContactParameters) -> ProfileTable:
     spec = params.profile
     if spec is None:
         raise ValueError("build_table needs contact.profile")
-    start = time.perf_counter()
     wheel, rail = wheel_named(spec.wheel, spec.flange_thickness_m), rail_named(spec.rail)
     geometry = contact_geometry(
         wheel,
@@ -120,12 +116,13 @@ def build_table(params: ContactParameters) -> ProfileTable:
         field["at_end"] = np.zeros((n, 2))
         slots = [field, absent, absent]
     else:
-        tread_split = tread_split_s_m(geometry, wheel, rail, split)
+        gaps = pose_gaps(geometry, wheel, rail)
+        tread_split = tread_split_s_m(geometry, gaps, split)
         if tread_split is None:  # one tread point
-            field, flange = region_points(geometry, wheel, rail, [split])
+            field, flange = region_points(geometry, gaps, [split])
             slots = [field, absent, flange]
         else:
-            slots = region_points(geometry, wheel, rail, [tread_split, split])
+            slots = region_points(geometry, gaps, [tread_split, split])
     g = params.shear_modulus_Pa * params.creep_scale
     mirror = np.array([1.0, -1.0])
     smoothing_rows = round(HERTZ_SMOOTHING_M / (geometry.y_m[1] - geometry.y_m[0]))
@@ -187,14 +184,7 @@ def build_table(params: ContactParameters) -> ProfileTable:
     constants[_c.PC_MU] = params.friction_coefficient
     constants[_c.PC_LAM] = params.conicity
     constants[_c.PC_B0] = params.contact_half_distance_m
-    return ProfileTable(
-        table,
-        constants,
-        geometry.y_m,
-        split,
-        flange_contact_onset_m(geometry),
-        time.perf_counter() - start,
-    )
+    return ProfileTable(table, constants, geometry.y_m, flange_contact_onset_m(geometry))
 
 
 _POINT_KEYS = (
@@ -291,7 +281,6 @@ class ProfileContactModel:
         self.cos_gamma = float(row[tread + _c.P_COS])
         self.sin_gamma = float(row[tread + _c.P_SIN])
         self._c_h = float(row[tread + _c.P_CH])
-        self.nominal_semi_axes_per_sqrt_m = (float(row[tread + _c.P_A_SQRT]), float(row[tread + _c.P_B_SQRT]))
 
     def approach_for_normal_force(self, normal_force_N: float) -> float:
         """δ of the centred wheelset's tread point carrying N (its Hertz constant)."""

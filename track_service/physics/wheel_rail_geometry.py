@@ -442,22 +442,21 @@ def flange_split_s_m(wheel: WheelProfile) -> float | None:
     return float(c.x_m[np.flatnonzero(steep)[-1]])
 
 
-def tread_split_s_m(
-    table: ContactGeometryTable,
-    wheel: WheelProfile,
-    rail: RailProfile,
-    flange_split_s_m: float | None,
-    min_hump_m: float = TREAD_SPLIT_HUMP_M,
-) -> np.ndarray | None:
-    """(n, 2): where each wheel's tread is split into a field-side and a flange-side part, per row,
-    so that two tread minima of equal height each keep a point of their own (docs/contact.md,
-    "Both tread minima as points"). At each jump of the first contact point on the tread
-    (≥ SECOND_POINT_SEPARATION_M along the wheel) the gap has a crest between the two minima; the
-    jump whose crest stands highest above the higher minimum is taken, if by ≥ `min_hump_m` (a
-    lower hump: one conformal patch, kept as one point). The split follows that crest (a local
-    maximum of the gap) row by row while it exists and stays where it vanished beyond (there it
-    merges with the minimum that vanishes: the part's lowest point passes continuously from the
-    minimum to the part's end). None: no such jump (a cone; one tread point)."""
+@dataclass(frozen=True)
+class PoseGap:
+    """One side's gap wheel − rail at a table's rigid poses (y, roll), sampled on the rail's grid:
+    what the tread split and the region points read, computed once per table (`pose_gaps`)."""
+
+    side: _Side
+    sign: float  # +1 the left side, −1 the right (mirrored: displacement −y, roll −φ)
+    Y: np.ndarray  # (m,) the grid across the rail, track frame of the side
+    gap: np.ndarray  # (n, m) wheel − rail; inf where either surface is absent
+    s: np.ndarray  # (n, m) the wheel profile's coordinate over each grid point
+
+
+def pose_gaps(table: ContactGeometryTable, wheel: WheelProfile, rail: RailProfile) -> list[PoseGap]:
+    """The gap at `table`'s poses on both sides (left, right) for the wheel and rail it was built
+    from (both sides the same profiles, as the profile contact's table has them)."""
     sides = _sides(
         wheel,
         rail,
@@ -469,14 +468,34 @@ def tread_split_s_m(
         table.nominal_radius_m,
         table.right_nominal_radius_m,
     )
-    lower = -np.inf if flange_split_s_m is None else flange_split_s_m
-    n = table.y_m.size
-    out = np.empty((n, 2))
-    for k, (side, sg) in enumerate(zip(sides, (1.0, -1.0), strict=True)):
+    out = []
+    for side, sg in zip(sides, (1.0, -1.0), strict=True):
         Y = np.arange(side.rail_y[0], side.rail_y[-1], GRID_STEP_M)
         zw, s = _wheel_at(side, Y[None, :], sg * table.y_m[:, None], sg * table.roll_rad[:, None])
         zr = np.interp(Y, side.rail_y, side.rail_z)
-        g = np.where(np.isnan(zw) | (s < lower), np.inf, zw - zr[None, :])
+        out.append(PoseGap(side, sg, Y, np.where(np.isnan(zw), np.inf, zw - zr[None, :]), s))
+    return out
+
+
+def tread_split_s_m(
+    table: ContactGeometryTable, gaps: Sequence[PoseGap], flange_split_s_m: float | None
+) -> np.ndarray | None:
+    """(n, 2): where each wheel's tread is split into a field-side and a flange-side part, per row,
+    so that two tread minima of equal height each keep a point of their own (docs/contact.md,
+    "Both tread minima as points"). At each jump of the first contact point on the tread
+    (≥ SECOND_POINT_SEPARATION_M along the wheel) the gap has a crest between the two minima; the
+    jump whose crest stands highest above the higher minimum is taken, if by ≥ TREAD_SPLIT_HUMP_M (a
+    lower hump: one conformal patch, kept as one point). The split follows that crest (a local
+    maximum of the gap) row by row while it exists and stays where it vanished beyond (there it
+    merges with the minimum that vanishes: the part's lowest point passes continuously from the
+    minimum to the part's end). None: no such jump (a cone; one tread point). `gaps`: pose_gaps of
+    the table."""
+    lower = -np.inf if flange_split_s_m is None else flange_split_s_m
+    n = table.y_m.size
+    out = np.empty((n, 2))
+    for k, side_gap in enumerate(gaps):
+        s = side_gap.s
+        g = np.where(s < lower, np.inf, side_gap.gap)
         s_first = table.wheel_s_m[:, k]
         jumps = np.flatnonzero(
             (np.abs(np.diff(s_first)) >= SECOND_POINT_SEPARATION_M)
@@ -492,7 +511,7 @@ def tread_split_s_m(
             hump = float(g[jump, crest] - max(g[jump, ends[0]], g[jump, ends[1]]))
             if hump > best_hump:
                 best_hump, best_row, best_s = hump, jump, float(s[jump, crest])
-        if best_hump < min_hump_m:
+        if best_hump < TREAD_SPLIT_HUMP_M:
             return None
         out[best_row, k] = best_s
         for rows in (range(best_row + 1, n), range(best_row - 1, -1, -1)):
@@ -515,12 +534,7 @@ def tread_split_s_m(
 
 
 def region_points(
-    table: ContactGeometryTable,
-    wheel: WheelProfile,
-    rail: RailProfile,
-    splits_s_m: Sequence[float | np.ndarray],
-    right_wheel: WheelProfile | None = None,
-    right_rail: RailProfile | None = None,
+    table: ContactGeometryTable, gaps: Sequence[PoseGap], splits_s_m: Sequence[float | np.ndarray]
 ) -> list[dict[str, np.ndarray]]:
     """Per part of the wheel (s ≥ splits[0], splits[1] ≤ s < splits[0], …, s < splits[−1];
     `splits_s_m` decreasing, each a number or per row and wheel (n, 2)) and wheel the lowest point
@@ -531,30 +545,17 @@ def region_points(
 
     The split makes the points' identities continuous in y (a "first/second" pair swaps at every
     jump of the contact point), which an interpolated table needs; the lowest point of a fixed part
-    has a gap continuous in y (where a minimum leaves the part, the part's end takes over)."""
-    sides = _sides(
-        wheel,
-        rail,
-        right_wheel,
-        right_rail,
-        table.gauge_m,
-        table.back_to_back_m,
-        table.inclination_rad,
-        table.nominal_radius_m,
-        table.right_nominal_radius_m,
-    )
+    has a gap continuous in y (where a minimum leaves the part, the part's end takes over).
+    `gaps`: pose_gaps of the table."""
     y, phi = table.y_m, table.roll_rad
     n = y.size
     bounds = [np.broadcast_to(np.asarray(b, dtype=float), (n, 2)) for b in (np.inf, *splits_s_m, -np.inf)]
     parts = len(bounds) - 1
     regions: list[dict[str, list[np.ndarray]]] = [{} for _ in range(parts)]
-    gaps: list[list[np.ndarray]] = [[] for _ in range(parts)]
+    part_gaps: list[list[np.ndarray]] = [[] for _ in range(parts)]
     firsts = []
-    for w, (side, sg) in enumerate(zip(sides, (1.0, -1.0), strict=True)):
-        Y = np.arange(side.rail_y[0], side.rail_y[-1], GRID_STEP_M)
-        zw, s = _wheel_at(side, Y[None, :], sg * y[:, None], sg * phi[:, None])
-        zr = np.interp(Y, side.rail_y, side.rail_z)
-        g = np.where(np.isnan(zw), np.inf, zw - zr[None, :])
+    for w, side_gap in enumerate(gaps):
+        side, sg, Y, g, s = side_gap.side, side_gap.sign, side_gap.Y, side_gap.gap, side_gap.s
         firsts.append(_refine(g, np.argmin(g, axis=1), Y).gap)
         for k in range(parts):
             part = (s >= bounds[k + 1][:, w, None]) & (s < bounds[k][:, w, None])
@@ -570,7 +571,7 @@ def region_points(
             refined = _refine(np.where(np.isfinite(gp), gp, 0.0), j, Y)
             gap = np.where(inner, refined.gap, gp[rows, j])
             at = np.where(inner, refined.y, Y[j])
-            gaps[k].append(np.where(exists, gap, np.inf))
+            part_gaps[k].append(np.where(exists, gap, np.inf))
             for key, value in _point(side, at, sg * y, sg * phi).items():
                 regions[k].setdefault(key, []).append(np.where(exists, value, np.nan))
             regions[k].setdefault("at_end", []).append(np.where(exists, (~inner).astype(float), np.nan))
@@ -580,6 +581,6 @@ def region_points(
     for k in range(parts):
         d = {key: np.column_stack(v) for key, v in regions[k].items()}
         d["contact_y_m"] = d["contact_y_m"] * mirror
-        d["gap_m"] = np.column_stack(gaps[k]) - touch[:, None]
+        d["gap_m"] = np.column_stack(part_gaps[k]) - touch[:, None]
         out.append(d)
     return out
