@@ -88,11 +88,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from track_service.physics._jit import dispatcher, kernel
 from track_service.physics.hertz import shape_for
 from track_service.physics.irregularities import RailGeometry
-from track_service.physics.kalker import kalker_coefficients
+from track_service.physics.kalker import KalkerCoefficients, kalker_coefficients
 from track_service.physics.parameters import ContactParameters
 from track_service.result import BUFFER_SIZE, FIELD_SLICES
 
@@ -199,14 +200,10 @@ class ContactModel:
         self.sin_gamma, self.cos_gamma = sg, cg
         c_h = shape.stiffness_constant
         self._c_h = c_h
-        # a, b ∝ √δ and ab = ab_per_m·δ (Hertz), so f11, f22 ∝ δ, f23 ∝ δ^1.5, f33 ∝ δ².
-        a_per_sqrt_m = shape.a_per_cbrt_N * c_h ** (1.0 / 3.0)
-        b_per_sqrt_m = shape.b_per_cbrt_N * c_h ** (1.0 / 3.0)
-        ab = a_per_sqrt_m * b_per_sqrt_m
-        g = params.shear_modulus_Pa * params.creep_scale
-        c = self.kalker
-        k11, k22 = g * ab * float(c.C11), g * ab * float(c.C22)
-        k23, k33 = g * ab**1.5 * float(c.C23), g * ab**2 * float(c.C33)
+        a_per_sqrt_m, b_per_sqrt_m = semi_axes_per_sqrt_m(c_h, shape.a_per_cbrt_N, shape.b_per_cbrt_N)
+        k11, k22, k23, k33 = creep_constants(
+            a_per_sqrt_m, b_per_sqrt_m, self.kalker, params.shear_modulus_Pa * params.creep_scale
+        )
         # Linear law (F_x, F_y, M_z) = Σ_p δ^p L_p (ξ_x, ξ_y, φ) for p = 1, 1.5, 2 (§2.1 signs).
         law = np.zeros((3, 3, 3))  # (power, force, creepage)
         law[0, 0, 0], law[0, 1, 1] = -k11, -k22  # F_x = −f11 ξ_x, F_y = −f22 ξ_y …
@@ -294,6 +291,28 @@ class ContactModel:
         (4, 4), out (BUFFER_SIZE,), in_contact (4, 2) bool), every array C-contiguous and unchecked
         (evaluate_on_track_into). Every contact model has one with these arguments."""
         return dispatcher(_on_track)
+
+
+def semi_axes_per_sqrt_m(
+    stiffness_constant: ArrayLike, a_per_cbrt_N: ArrayLike, b_per_cbrt_N: ArrayLike
+) -> tuple[Any, Any]:
+    """The Hertz semi-axes a, b per √δ (a, b ∝ N^(1/3) = (C_H δ^1.5)^(1/3)), of floats or arrays."""
+    cbrt_c_h = np.asarray(stiffness_constant) ** (1.0 / 3.0)
+    return np.asarray(a_per_cbrt_N) * cbrt_c_h, np.asarray(b_per_cbrt_N) * cbrt_c_h
+
+
+def creep_constants(
+    a_per_sqrt_m: ArrayLike, b_per_sqrt_m: ArrayLike, kalker: KalkerCoefficients, shear_Pa: float
+) -> tuple[Any, Any, Any, Any]:
+    """Kalker's linear creep constants k11, k22 (×δ), k23 (×δ^1.5), k33 (×δ²): f_ij = G (ab)^p C_ij
+    with ab = (a b per √δ)² δ, so f11, f22 ∝ δ, f23 ∝ δ^1.5, f33 ∝ δ² (floats or arrays)."""
+    ab = np.asarray(a_per_sqrt_m) * np.asarray(b_per_sqrt_m)
+    return (
+        shear_Pa * ab * kalker.C11,
+        shear_Pa * ab * kalker.C22,
+        shear_Pa * ab**1.5 * kalker.C23,
+        shear_Pa * ab**2 * kalker.C33,
+    )
 
 
 def evaluate_kernel(

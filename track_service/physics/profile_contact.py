@@ -205,25 +205,18 @@ def _hertz_columns(
     Kalker's 0.1 … 10 for the coefficients (docs/contact.md)."""
     lo, hi = CURVATURE_RATIO_BOUNDS
     B = np.clip(B, lo * A, hi * A)
-    out = {
-        k: np.empty(A.size)
-        for k in (_c.P_CH, _c.P_A_SQRT, _c.P_B_SQRT, _c.P_K11, _c.P_K22, _c.P_K23, _c.P_K33)
-    }
-    for i, (a_i, b_i) in enumerate(zip(A, B, strict=True)):
-        shape = _shape(float(a_i), float(b_i), params.youngs_modulus_Pa, params.poisson_ratio)
-        c_h = shape.stiffness_constant
-        a_sqrt = shape.a_per_cbrt_N * c_h ** (1.0 / 3.0)
-        b_sqrt = shape.b_per_cbrt_N * c_h ** (1.0 / 3.0)
-        ratio = min(max(a_sqrt / b_sqrt, _A_OVER_B_BOUNDS[0]), _A_OVER_B_BOUNDS[1])
-        k = kalker_coefficients(ratio, params.poisson_ratio)
-        ab = a_sqrt * b_sqrt
-        out[_c.P_CH][i] = c_h
-        out[_c.P_A_SQRT][i] = a_sqrt
-        out[_c.P_B_SQRT][i] = b_sqrt
-        out[_c.P_K11][i] = shear_Pa * ab * float(k.C11)
-        out[_c.P_K22][i] = shear_Pa * ab * float(k.C22)
-        out[_c.P_K23][i] = shear_Pa * ab**1.5 * float(k.C23)
-        out[_c.P_K33][i] = shear_Pa * ab**2 * float(k.C33)
+    shapes = [
+        _shape(float(a_i), float(b_i), params.youngs_modulus_Pa, params.poisson_ratio)
+        for a_i, b_i in zip(A, B, strict=True)
+    ]
+    c_h = np.array([shape.stiffness_constant for shape in shapes])
+    a_sqrt, b_sqrt = _c.semi_axes_per_sqrt_m(
+        c_h, [shape.a_per_cbrt_N for shape in shapes], [shape.b_per_cbrt_N for shape in shapes]
+    )
+    kalker = kalker_coefficients(np.clip(a_sqrt / b_sqrt, *_A_OVER_B_BOUNDS), params.poisson_ratio)
+    k11, k22, k23, k33 = _c.creep_constants(a_sqrt, b_sqrt, kalker, shear_Pa)
+    out = {_c.P_CH: c_h, _c.P_A_SQRT: a_sqrt, _c.P_B_SQRT: b_sqrt}
+    out.update({_c.P_K11: k11, _c.P_K22: k22, _c.P_K23: k23, _c.P_K33: k33})
     return out
 
 
