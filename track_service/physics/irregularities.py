@@ -449,10 +449,8 @@ class StochasticIrregularity(Irregularity):
         x = np.arange(k_lo, k_hi + 1) * self.table_dx_m
         out = np.zeros((3, 2, 2, x.size))
         for start in range(0, x.size, _NODE_BLOCK):  # bounded calls: the GIL is let go between them
-            block = out[..., start : start + _NODE_BLOCK]
-            part = np.zeros(block.shape)
-            self.accumulate_exact(x[start : start + _NODE_BLOCK], part)
-            block[...] = part
+            # (a block of `out` is not contiguous: _run sums into a contiguous copy and adds it)
+            self.accumulate_exact(x[start : start + _NODE_BLOCK], out[..., start : start + _NODE_BLOCK])
         return out
 
 
