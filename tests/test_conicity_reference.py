@@ -63,6 +63,8 @@ def _by_case(name: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 DELTA_R = _by_case("annex_e_delta_r.txt")  # the source's frame: y to the right, Δr = r_R − r_L (mm)
 CONICITY = _by_case("annex_e_conicity.txt")
+# Annex D's wheels: s (mm), then z of A, B, H, I (mm; the source's z is minus the radius increment)
+WHEELS = np.loadtxt(DATA / "annex_d_wheels.txt")
 
 
 def annex_f_tolerance(tan_gamma: np.ndarray | float) -> np.ndarray:
@@ -124,7 +126,7 @@ def test_a_dead_band_has_zero_conicity_inside_it() -> None:
 def reference_wheels(tmp_path_factory: pytest.TempPathFactory) -> dict[str, pr.WheelProfile]:
     """Wheels A, B, H, I as a user would import them: two-column files in our frame (the source's z
     is minus the radius increment), read by wheel_from_file (back face at −70 mm)."""
-    columns = np.loadtxt(DATA / "annex_d_wheels.txt")
+    columns = WHEELS
     folder = tmp_path_factory.mktemp("annex_d")
     wheels = {}
     for k, name in enumerate("ABHI"):
@@ -235,7 +237,7 @@ def test_the_command_on_the_reference_files_as_a_user_runs_it(
 ) -> None:
     """E1 and E5 (the 918 mm left wheel) end to end: `railcosim contact-geometry` on the two files
     (rail A already inclined)."""
-    columns = np.loadtxt(DATA / "annex_d_wheels.txt")
+    columns = WHEELS
     wheel = tmp_path / "wheel_A.txt"
     pr.write_two_columns(wheel, columns[:, 0] * MM, -columns[:, 1] * MM, "EN 15302 wheel A")
     argv = ["contact-geometry", "--wheel", str(wheel), "--rail", str(DATA / "annex_d_rail_a.txt")]
@@ -254,8 +256,7 @@ def test_the_command_on_the_reference_files_as_a_user_runs_it(
 
 def test_wheel_a_has_the_s1002_flange_but_not_its_tread() -> None:
     """At Annex D's points (the source's z is minus the radius increment)."""
-    columns = np.loadtxt(DATA / "annex_d_wheels.txt")
-    s_mm, rise_mm = columns[:, 0], -columns[:, 1]
+    s_mm, rise_mm = WHEELS[:, 0], -WHEELS[:, 1]
     flange = (s_mm >= -62.0) & (s_mm <= -42.0)  # S1002's R12 tip, R20 and 70° flank (sections G, F, E)
     tread = (s_mm >= -35.0) & (s_mm <= 60.0)
     ours, _, _ = pr.S1002_MM.derivatives(s_mm[flange | tread])
