@@ -12,7 +12,7 @@ import os
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 
 @dataclass(frozen=True)
@@ -44,27 +44,16 @@ class ServiceLimits:
     configure_nice: int = 10
 
     def __post_init__(self) -> None:
-        for name in (
-            "requests_per_s",
-            "malformed_per_s",
-            "unconfigured_per_s",
-            "configures_per_s",
-            "idle_timeout_s",
-        ):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"ServiceLimits.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in (
-            "request_burst",
-            "malformed_burst",
-            "unconfigured_burst",
-            "configure_burst",
-            "configure_buckets",
-            "max_runs",
-            "configure_workers",
-            "max_pending_configures",
-        ):
-            if not getattr(self, name) >= 1:
-                raise ValueError(f"ServiceLimits.{name} must be >= 1, got {getattr(self, name)!r}")
+        # every rate and timeout (a float by default) must be > 0, every count (an int) ≥ 1; the
+        # nice value is free
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "configure_nice":
+                continue
+            if isinstance(f.default, float) and not value > 0:
+                raise ValueError(f"ServiceLimits.{f.name} must be > 0, got {value!r}")
+            if isinstance(f.default, int) and not value >= 1:
+                raise ValueError(f"ServiceLimits.{f.name} must be >= 1, got {value!r}")
 
 
 class TokenBucket:
