@@ -562,7 +562,10 @@ def _run_scenario(
             except VehicleFMUError as exc:
                 result.status, result.message = "diverged", f"vehicle FMU: {exc}"
             finally:
-                book.settle()  # a step finished before the run stopped is booked too
+                try:
+                    book.settle()  # a step finished before the run stopped is booked too
+                except DerailmentError as exc:  # it derailed, and the next step stopped the run
+                    result.status, result.message = "derailed", str(exc)
                 progress.close()
                 sim.close()
                 if live is not None:

@@ -90,6 +90,21 @@ def test_a_wheelset_past_its_flange_stops_the_run_as_derailed(tmp_path: Path) ->
     assert read_json_metadata(out)["summary"]["status"] == "derailed"
 
 
+def test_a_run_that_diverges_right_after_its_wheelset_derails_ends_derailed(tmp_path: Path) -> None:
+    """A 20 mm alignment at 2 ms exchanges: wheelset 1 climbs its flange (step 159, t = 0.318 s)
+    and the next step's state diverges before that derailing step is booked; the booking after the
+    loop reports the derailment (it raised out of the run before, leaving an unclosed .part)."""
+    out = tmp_path / "climb.mcap"
+    overrides = ["track.lateral.amplitude_m=0.02", "run.track_length_m=30"]
+    overrides += ["run.communication_step_s=0.002", "run.substeps=10"]
+    result = execute(
+        RunOptions("mode1-lateral-flange", overrides, out=out, transport="direct", progress=False)
+    )
+    assert result.status == "derailed" and "wheelset1 derailed at t = 0.3180 s" in result.message
+    assert read_json_metadata(out)["summary"]["status"] == "derailed"
+    assert read_recording(out, ["/vehicle/wheelset1"])["/vehicle/wheelset1"]["log_time_ns"][-1] == 318_000_000
+
+
 def test_wheel_forces_resolve_both_points_in_the_track_frame() -> None:
     from orchestrator.analysis.indices import wheel_forces_N
 
